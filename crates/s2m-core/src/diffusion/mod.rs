@@ -1,0 +1,1 @@
+//! Gaussian diffusion: cosine schedule, respacing, DDPM and DDIM samplers with CFG.

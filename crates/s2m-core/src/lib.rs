@@ -1,0 +1,25 @@
+//! # s2m-core — the reference CPU path
+//!
+//! Speech in, upper-body and hand motion out. This crate is the specification
+//! path: readable ndarray code that every faster path is tested against.
+//! It knows nothing of GPUs, argv or terminals.
+//!
+//! Conventions (see `shared/SPEC.md` and `ARCHITECTURE.md`):
+//! - Row-major, frame-major arrays: motion `[frames, 129]`, fbank `[frames, 80]`.
+//! - PyTorch layouts are kept: Linear weights `[out, in]`, Conv1d `[out, in, k]`.
+//! - Waveforms are f32 mono in [-1, 1]; the fbank sees them scaled by 2^15.
+//! - Angles are radians (axis-angle), motion runs at the model's fps (30).
+
+pub mod audio;
+pub mod config;
+pub mod diffusion;
+pub mod ecapa_tdnn;
+pub mod error;
+pub mod mdm;
+pub mod noise;
+pub mod ops;
+pub mod pipeline;
+pub mod testing;
+pub mod weights;
+
+pub use error::{Error, Result};
