@@ -1,0 +1,137 @@
+"""MDM transformer-encoder denoiser predicting x0 (SPEC §3), MDM parameter names
+(`model/mdm.py`), with `embed_text` renamed `embed_prosody`.
+
+Our layout is frame-major `[B, N, motion_dim]`; MDM's `[bs, njoints, nfeats, N]` is only an
+internal convention of the original and is not reproduced: the sequence is built as
+`[N+1, B, d]` (sequence-first, as MDM feeds `nn.TransformerEncoder` with batch_first=False).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from .config import DenoiserConfig
+
+Capture = dict[str, Tensor] | None
+
+
+def positional_encoding(max_len: int, d: int) -> Tensor:
+    """MDM's PositionalEncoding table [max_len, d], built with the same float32 operations:
+    div = exp(arange(0, d, 2).float() * (-ln(10000)/d)); pe[:, 0::2] = sin(p*div),
+    pe[:, 1::2] = cos(p*div) (interleaved)."""
+    pe = torch.zeros(max_len, d)
+    position = torch.arange(0, max_len, dtype=torch.float).unsqueeze(1)
+    div_term = torch.exp(torch.arange(0, d, 2).float() * (-math.log(10000.0) / d))
+    pe[:, 0::2] = torch.sin(position * div_term)
+    pe[:, 1::2] = torch.cos(position * div_term)
+    return pe
+
+
+class InputProcess(nn.Module):
+    def __init__(self, motion_dim: int, d: int):
+        super().__init__()
+        self.poseEmbedding = nn.Linear(motion_dim, d)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.poseEmbedding(x)
+
+
+class OutputProcess(nn.Module):
+    def __init__(self, d: int, motion_dim: int):
+        super().__init__()
+        self.poseFinal = nn.Linear(d, motion_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.poseFinal(x)
+
+
+class TimestepEmbedder(nn.Module):
+    """time_embed.0 Linear(d, d) -> SiLU -> time_embed.2 Linear(d, d), applied to pe[t]."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.time_embed = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+
+    def forward(self, pe_rows: Tensor) -> Tensor:
+        return self.time_embed(pe_rows)
+
+
+class MDM(nn.Module):
+    def __init__(self, cfg: DenoiserConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.latent_dim
+        self.input_process = InputProcess(cfg.motion_dim, d)
+        # Non-persistent: recomputed on load, never in the state dict / weights file.
+        self.register_buffer("pe", positional_encoding(cfg.max_len, d), persistent=False)
+        self.embed_timestep = TimestepEmbedder(d)
+        self.embed_prosody = nn.Linear(cfg.prosody_dim, d)
+        layer = nn.TransformerEncoderLayer(
+            d_model=d,
+            nhead=cfg.num_heads,
+            dim_feedforward=cfg.ff_size,
+            dropout=cfg.dropout,
+            activation=cfg.activation,
+            layer_norm_eps=cfg.layer_norm_eps,
+        )  # post-norm (norm_first=False), batch_first=False: as MDM
+        self.seqTransEncoder = nn.TransformerEncoder(
+            layer, num_layers=cfg.num_layers, enable_nested_tensor=False
+        )
+        self.output_process = OutputProcess(d, cfg.motion_dim)
+
+    def forward(
+        self,
+        x: Tensor,
+        t: Tensor,
+        prosody: Tensor,
+        uncond: bool | Tensor = False,
+        capture: Capture = None,
+    ) -> Tensor:
+        """x [B, N, motion_dim], t [B] int64 (ORIGINAL timestep indices), prosody [B, E].
+
+        `uncond` zeroes the prosody vector (all samples, or a [B] bool mask), so the null
+        condition token is `embed_timestep(pe[t]) + embed_prosody.bias`.
+        Returns x0 [B, N, motion_dim].
+        """
+        b, n, f = x.shape
+        if f != self.cfg.motion_dim:
+            raise ValueError(f"denoiser input must be [B, N, {self.cfg.motion_dim}], got {list(x.shape)}")
+        if n + 1 > self.cfg.max_len:
+            raise ValueError(f"{n} frames exceed max_len - 1 = {self.cfg.max_len - 1}")
+        if isinstance(uncond, bool):
+            keep = torch.zeros(b, 1) if uncond else torch.ones(b, 1)
+        else:
+            keep = (~uncond.bool()).float().unsqueeze(1)
+        prosody = prosody * keep
+        time_emb = self.embed_timestep(self.pe[t])  # [B, d]
+        token = time_emb + self.embed_prosody(prosody)  # [B, d]
+        h = self.input_process(x)  # [B, N, d]
+        seq = torch.cat([token.unsqueeze(1), h], dim=1).transpose(0, 1)  # [N+1, B, d]
+        seq = seq + self.pe[: n + 1].unsqueeze(1)  # cond token gets pe[0]
+        if capture is not None:
+            capture["pe"] = self.pe[: n + 1]
+            capture["time_emb"] = time_emb
+            capture["token"] = token
+            capture["input"] = seq.transpose(0, 1)
+        for i, layer in enumerate(self.seqTransEncoder.layers):
+            seq = layer(seq)
+            if capture is not None:
+                capture[f"layers.{i}"] = seq.transpose(0, 1)
+        out = self.output_process(seq[1:]).transpose(0, 1)  # drop the cond token -> [B, N, F]
+        if capture is not None:
+            capture["x0"] = out
+        return out
+
+
+def guided(model: MDM, x: Tensor, t: Tensor, prosody: Tensor, scale: float) -> Tensor:
+    """Classifier-free guidance as MDM's ClassifierFreeSampleModel: two separate passes,
+    `uncond + scale * (cond - uncond)`; at scale 1 the unconditional pass is skipped."""
+    cond = model(x, t, prosody, uncond=False)
+    if scale == 1.0:
+        return cond
+    null = model(x, t, prosody, uncond=True)
+    s = torch.tensor(scale, dtype=torch.float32)
+    return null + s * (cond - null)
