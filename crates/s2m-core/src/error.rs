@@ -32,7 +32,7 @@ pub enum Error {
     /// A NaN or infinity where finite numbers are required.
     #[error("non-finite value: {0}")]
     NonFinite(String),
-    /// A failure of a compute backend that implements [`crate::Sampler`].
+    /// A failure of a compute backend that implements [`crate::diffusion::Sampler`].
     #[error("backend: {0}")]
     Backend(String),
 }

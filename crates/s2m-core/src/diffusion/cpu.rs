@@ -1,0 +1,389 @@
+//! The CPU guided sampler: the reference loop over any x0-predicting [`Denoise`]r.
+
+use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis, s};
+
+use super::step::{apply, cfg, coefs};
+use super::{SampleRequest, Sampler};
+use crate::{Error, Result};
+
+/// An x0-predicting denoiser: `x0̂ = f(x_t, t, prosody)` for a batch. A zero prosody row is the
+/// null (unconditional) condition.
+pub trait Denoise {
+    /// `x_t [B, N, motion_dim]`, original timestep `t`, `prosody [B, prosody_dim]` →
+    /// x0̂ `[B, N, motion_dim]`.
+    fn denoise(
+        &self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+    ) -> Result<Array3<f32>>;
+    /// Values per motion frame (129).
+    fn motion_dim(&self) -> usize;
+    /// Length E of a prosody embedding.
+    fn prosody_dim(&self) -> usize;
+}
+
+impl Denoise for crate::mdm::Mdm {
+    fn denoise(
+        &self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+    ) -> Result<Array3<f32>> {
+        self.forward(x_t, t, prosody)
+    }
+    fn motion_dim(&self) -> usize {
+        self.cfg.motion_dim
+    }
+    fn prosody_dim(&self) -> usize {
+        self.cfg.prosody_dim
+    }
+}
+
+/// The reference guided sampler on the CPU (MDM's `p_sample_loop` / `ddim_sample_loop` with
+/// `ClassifierFreeSampleModel`). The conditional and unconditional passes of a step run as ONE
+/// denoiser call of batch 2B: x_t duplicated, prosody rows `[e_0 … e_{B-1}, 0 … 0]`.
+#[derive(Debug)]
+pub struct CpuSampler<'m, D: Denoise + ?Sized = crate::mdm::Mdm> {
+    denoiser: &'m D,
+}
+
+impl<'m, D: Denoise + ?Sized> CpuSampler<'m, D> {
+    /// A sampler over `denoiser` (typically [`crate::mdm::Mdm`]).
+    pub fn new(denoiser: &'m D) -> Self {
+        Self { denoiser }
+    }
+}
+
+impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
+    fn sample(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
+        let dim = self.denoiser.motion_dim();
+        req.validate(dim, self.denoiser.prosody_dim())?;
+        let (batch, frames, steps) = (req.batch(), req.frames, req.schedule.len());
+        let per = frames * dim;
+        let guided = req.uses_uncond();
+        let rows = if guided { 2 * batch } else { batch };
+
+        // Denoiser inputs, preallocated: x_t (duplicated for the null pass) and the prosody rows.
+        let mut x_in = Array3::<f32>::zeros((rows, frames, dim));
+        let mut prosody = Array2::<f32>::zeros((rows, req.prosody.ncols()));
+        prosody.slice_mut(s![..batch, ..]).assign(&req.prosody);
+        // The current sample and the next one, flat [B·N·129] (standard layout).
+        let mut x = vec![0f32; batch * per];
+        let mut next = vec![0f32; batch * per];
+        for (b, xb) in x.chunks_exact_mut(per).enumerate() {
+            req.noise.x_t_into(b, xb)?;
+        }
+        let mut x0 = vec![0f32; per];
+        let mut z = vec![0f32; per];
+
+        for j in (0..steps).rev() {
+            let t = req.schedule.timesteps[j];
+            for (r, mut row) in x_in.axis_iter_mut(Axis(0)).enumerate() {
+                let b = r % batch;
+                for (o, &v) in row.iter_mut().zip(&x[b * per..(b + 1) * per]) {
+                    *o = v;
+                }
+            }
+            let out = self.denoiser.denoise(x_in.view(), t, prosody.view())?;
+            if out.shape() != [rows, frames, dim] {
+                return Err(Error::Backend(format!(
+                    "denoiser returned shape {:?} at t = {t}, expected [{rows}, {frames}, {dim}]",
+                    out.shape()
+                )));
+            }
+            let out = out.as_standard_layout();
+            let out = out
+                .as_slice()
+                .ok_or_else(|| Error::Backend("non-contiguous denoiser output".into()))?;
+            let c = coefs(req.schedule, req.kind, j);
+            for b in 0..batch {
+                let cond = &out[b * per..(b + 1) * per];
+                let x0b: &[f32] = if guided {
+                    let uncond = &out[(batch + b) * per..(batch + b + 1) * per];
+                    cfg(uncond, cond, req.guidance, &mut x0);
+                    &x0
+                } else {
+                    cond
+                };
+                req.noise.z_for(b, j, steps, &mut z)?;
+                apply(
+                    &c,
+                    x0b,
+                    &x[b * per..(b + 1) * per],
+                    &z,
+                    &mut next[b * per..(b + 1) * per],
+                );
+            }
+            std::mem::swap(&mut x, &mut next);
+        }
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite(format!(
+                "sampled motion (sample {}, frame {}, value {})",
+                i / per,
+                (i % per) / dim,
+                i % dim
+            )));
+        }
+        Array3::from_shape_vec((batch, frames, dim), x).map_err(|e| Error::Backend(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::diffusion::{Noise, SamplerKind, SpacedSchedule, Spacing};
+    use crate::noise;
+    use std::cell::RefCell;
+
+    /// x0̂ = 0.5·x_t + 0.1·Σ prosody + 1e-4·t + 0.01·(frame index) — closed form, row-independent.
+    struct Toy {
+        dim: usize,
+        e: usize,
+        calls: RefCell<Vec<(usize, usize)>>, // (t, batch rows)
+    }
+
+    impl Toy {
+        fn new(dim: usize, e: usize) -> Self {
+            Self {
+                dim,
+                e,
+                calls: RefCell::new(vec![]),
+            }
+        }
+        fn f(xt: f64, t: usize, psum: f64, n: usize) -> f64 {
+            0.5 * xt + 0.1 * psum + 1e-4 * t as f64 + 0.01 * n as f64
+        }
+    }
+
+    impl Denoise for Toy {
+        fn denoise(
+            &self,
+            x_t: ArrayView3<'_, f32>,
+            t: usize,
+            prosody: ArrayView2<'_, f32>,
+        ) -> Result<Array3<f32>> {
+            self.calls.borrow_mut().push((t, x_t.shape()[0]));
+            Ok(Array3::from_shape_fn(x_t.raw_dim(), |(b, n, d)| {
+                let psum: f32 = prosody.row(b).sum();
+                Toy::f(x_t[[b, n, d]] as f64, t, psum as f64, n) as f32
+            }))
+        }
+        fn motion_dim(&self) -> usize {
+            self.dim
+        }
+        fn prosody_dim(&self) -> usize {
+            self.e
+        }
+    }
+
+    /// The loop written straight from SPEC §4 in float64 (independent of `step`).
+    fn reference(
+        sched: &SpacedSchedule,
+        kind: SamplerKind,
+        s: f64,
+        prosody: &[f32],
+        seed: u64,
+        frames: usize,
+        dim: usize,
+    ) -> Vec<f64> {
+        let a = &sched.arrays;
+        let k = sched.len();
+        let per = frames * dim;
+        let psum = prosody.iter().sum::<f32>() as f64;
+        let mut x: Vec<f64> = (0..per as u64)
+            .map(|g| noise::normal(seed, g) as f64)
+            .collect();
+        for (i, j) in (0..k).rev().enumerate() {
+            let t = sched.timesteps[j];
+            let zrow = (1 + i) * per;
+            for (g, xv) in x.iter_mut().enumerate() {
+                let n = g / dim;
+                let c = Toy::f(*xv, t, psum, n);
+                let u = Toy::f(*xv, t, 0.0, n);
+                let x0 = u + s * (c - u);
+                let z = noise::normal(seed, (zrow + g) as u64) as f64;
+                *xv = match kind {
+                    SamplerKind::Ddpm => {
+                        let mean = a.posterior_mean_coef1[j] * x0 + a.posterior_mean_coef2[j] * *xv;
+                        let sd = if j > 0 {
+                            (0.5 * a.posterior_log_variance_clipped[j]).exp()
+                        } else {
+                            0.0
+                        };
+                        mean + sd * z
+                    }
+                    SamplerKind::Ddim { eta } => {
+                        let (ab, abp) = (a.alphas_cumprod[j], a.alphas_cumprod_prev[j]);
+                        let eps = (*xv / ab.sqrt() - x0) / (1.0 / ab - 1.0).sqrt();
+                        let sigma = eta as f64
+                            * ((1.0 - abp) / (1.0 - ab)).sqrt()
+                            * (1.0 - ab / abp).sqrt();
+                        abp.sqrt() * x0 + (1.0 - abp - sigma * sigma).sqrt() * eps + sigma * z
+                    }
+                };
+            }
+        }
+        x
+    }
+
+    fn rel_l2(a: &[f32], e: &[f64]) -> f64 {
+        let num: f64 = a.iter().zip(e).map(|(&a, &e)| (a as f64 - e).powi(2)).sum();
+        let den: f64 = e.iter().map(|e| e * e).sum();
+        (num / den).sqrt()
+    }
+
+    fn run(
+        spec: &str,
+        kind: SamplerKind,
+        guidance: f32,
+        seed: u64,
+    ) -> (Array3<f32>, Toy, Array2<f32>) {
+        let (dim, e, frames) = (5usize, 3usize, 4usize);
+        let toy = Toy::new(dim, e);
+        let sched = SpacedSchedule::new(1000, &Spacing::parse(spec).unwrap()).unwrap();
+        let prosody =
+            Array2::from_shape_fn((2, e), |(b, i)| 0.3 * (b as f32 + 1.0) - 0.2 * i as f32);
+        let noise = Noise::from_seed(seed);
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames,
+            schedule: &sched,
+            kind,
+            guidance,
+            noise: &noise,
+        };
+        let out = CpuSampler::new(&toy).sample(&req).unwrap();
+        (out, toy, prosody)
+    }
+
+    #[test]
+    fn matches_float64_reference() {
+        let (dim, frames) = (5usize, 4usize);
+        for (spec, kind) in [
+            ("ddim10", SamplerKind::Ddim { eta: 0.0 }),
+            ("ddim10", SamplerKind::Ddim { eta: 0.5 }),
+            ("ddim50", SamplerKind::Ddim { eta: 1.0 }),
+            ("25", SamplerKind::Ddpm),
+            ("1000", SamplerKind::Ddpm),
+        ] {
+            let (out, _, prosody) = run(spec, kind, 2.5, 77);
+            let sched = SpacedSchedule::new(1000, &Spacing::parse(spec).unwrap()).unwrap();
+            for b in 0..2 {
+                let want = reference(
+                    &sched,
+                    kind,
+                    2.5,
+                    prosody.row(b).as_slice().unwrap(),
+                    77 + b as u64,
+                    frames,
+                    dim,
+                );
+                let got: Vec<f32> = out.index_axis(Axis(0), b).iter().copied().collect();
+                // metric: rel L2 vs the float64 loop; bar 1e-5 (f32 rounding over ≤ 1000 steps)
+                let r = rel_l2(&got, &want);
+                assert!(r <= 1e-5, "{spec} {kind:?} sample {b}: rel L2 {r:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn batching_and_timesteps() {
+        let (out, toy, _) = run("ddim10", SamplerKind::Ddim { eta: 0.5 }, 2.5, 5);
+        let calls = toy.calls.borrow();
+        // original indices, noisiest first; one call of 2B per step
+        assert_eq!(
+            calls.iter().map(|c| c.0).collect::<Vec<_>>(),
+            (0..10).rev().map(|i| i * 100).collect::<Vec<_>>()
+        );
+        assert!(calls.iter().all(|c| c.1 == 4));
+        // sample 1 of a batch with seed 5 equals sample 0 of a batch with seed 6 (same prosody row)
+        let (dim, e, frames) = (5usize, 3usize, 4usize);
+        let toy1 = Toy::new(dim, e);
+        let sched = SpacedSchedule::new(1000, &Spacing::Ddim(10)).unwrap();
+        let p1 = Array2::from_shape_fn((1, e), |(_, i)| 0.3 * 2.0 - 0.2 * i as f32);
+        let noise = Noise::from_seed(6);
+        let req = SampleRequest {
+            prosody: p1.view(),
+            frames,
+            schedule: &sched,
+            kind: SamplerKind::Ddim { eta: 0.5 },
+            guidance: 2.5,
+            noise: &noise,
+        };
+        let single = CpuSampler::new(&toy1).sample(&req).unwrap();
+        assert_eq!(single.index_axis(Axis(0), 0), out.index_axis(Axis(0), 1));
+    }
+
+    #[test]
+    fn guidance_one_skips_uncond() {
+        let (out, toy, prosody) = run("ddim10", SamplerKind::Ddim { eta: 0.0 }, 1.0, 3);
+        assert!(toy.calls.borrow().iter().all(|c| c.1 == 2));
+        let sched = SpacedSchedule::new(1000, &Spacing::Ddim(10)).unwrap();
+        let want = reference(
+            &sched,
+            SamplerKind::Ddim { eta: 0.0 },
+            1.0,
+            prosody.row(0).as_slice().unwrap(),
+            3,
+            4,
+            5,
+        );
+        let got: Vec<f32> = out.index_axis(Axis(0), 0).iter().copied().collect();
+        // metric: rel L2 vs the float64 loop; bar 1e-5
+        assert!(rel_l2(&got, &want) <= 1e-5);
+    }
+
+    #[test]
+    fn injected_noise_is_used_in_loop_order() {
+        let (dim, e, frames) = (5usize, 3usize, 4usize);
+        let toy = Toy::new(dim, e);
+        let sched = SpacedSchedule::new(1000, &Spacing::Ddim(10)).unwrap();
+        let prosody = Array2::from_shape_fn((1, e), |(_, i)| i as f32);
+        // inject exactly what the generator would draw: results must be identical
+        let seed = 11u64;
+        let per = frames * dim;
+        let xt = Array3::from_shape_fn((1, frames, dim), |(_, n, d)| {
+            noise::normal(seed, (n * dim + d) as u64)
+        });
+        let z = ndarray::Array4::from_shape_fn((1, 10, frames, dim), |(_, i, n, d)| {
+            noise::normal(seed, ((1 + i) * per + n * dim + d) as u64)
+        });
+        let kind = SamplerKind::Ddim { eta: 1.0 };
+        let mk = |noise: &Noise| {
+            let req = SampleRequest {
+                prosody: prosody.view(),
+                frames,
+                schedule: &sched,
+                kind,
+                guidance: 2.5,
+                noise,
+            };
+            CpuSampler::new(&toy).sample(&req).unwrap()
+        };
+        let drawn = mk(&Noise::from_seed(seed));
+        let injected = mk(&Noise {
+            seed: 999,
+            x_t: Some(xt),
+            z: Some(z),
+        });
+        assert_eq!(drawn, injected);
+        let wrong = Noise {
+            seed,
+            x_t: Some(Array3::zeros((1, frames + 1, dim))),
+            z: None,
+        };
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames,
+            schedule: &sched,
+            kind,
+            guidance: 2.5,
+            noise: &wrong,
+        };
+        assert!(matches!(
+            CpuSampler::new(&toy).sample(&req),
+            Err(Error::InvalidArgument(_))
+        ));
+    }
+}
