@@ -1,5 +1,116 @@
 //! # s2m — speech in, upper-body and hand motion out
 //!
-//! The facade over `s2m-core` (CPU reference path) and `s2m-gpu` (wgpu path).
+//! The front door for applications: load a model file once, pick a device, generate.
+//!
+//! ```no_run
+//! use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
+//! # fn main() -> Result<(), s2m::Error> {
+//! let model = Model::load("model.safetensors")?;
+//! let mut generator = s2m::Generator::new(model, s2m::Device::Auto)?;
+//! let motion = generator.generate(&AudioInput::Path("speech.wav".as_ref()), &GenerateOptions::default())?;
+//! assert_eq!(motion.data.dim().2, 129); // [samples, frames, 129] axis-angle at motion.fps
+//! # Ok(()) }
+//! ```
+//!
+//! `s2m-core` is the CPU reference path (re-exported as [`core`]), `s2m-gpu` the wgpu path
+//! ([`gpu`]). The prosody encoder always runs on the CPU (once per clip); the device choice
+//! decides where the guided diffusion loop runs.
+
 pub use s2m_core as core;
 pub use s2m_gpu as gpu;
+
+use s2m_core::diffusion::Sampler;
+use s2m_core::diffusion::cpu::CpuSampler;
+use s2m_core::pipeline::{AudioInput, GenerateOptions, Model, Motion};
+
+/// The facade's error: a core (CPU path) or a GPU error.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Core(#[from] s2m_core::Error),
+    #[error(transparent)]
+    Gpu(#[from] s2m_gpu::Error),
+}
+
+/// `Result` with [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Where the diffusion loop runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Device {
+    /// The ndarray reference path.
+    Cpu,
+    /// wgpu, on any adapter — a software one (lavapipe) included, for parity checks.
+    Gpu,
+    /// A hardware GPU when one exists, else the CPU. A software adapter is never chosen here:
+    /// it runs the denoiser ~75× slower than the CPU path.
+    #[default]
+    Auto,
+}
+
+enum Backend {
+    Cpu,
+    Gpu(Box<s2m_gpu::GpuSampler>),
+}
+
+/// A model bound to a device, ready to generate many times (GPU weights stay resident).
+pub struct Generator {
+    model: Model,
+    backend: Backend,
+    description: String,
+}
+
+impl std::fmt::Debug for Generator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Generator").field("model", &self.model.path).field("backend", &self.description).finish()
+    }
+}
+
+impl Generator {
+    /// Bind `model` to `device`. `Device::Auto` logs which device it chose and why.
+    pub fn new(model: Model, device: Device) -> Result<Self> {
+        use s2m_gpu::{AdapterPolicy, GpuContext};
+        let gpu = |policy: AdapterPolicy, model: Model| -> Result<Self> {
+            let ctx = GpuContext::new(policy)?;
+            let description = format!("GPU {} ({:?})", ctx.adapter_info().name, ctx.adapter_info().backend);
+            let sampler = s2m_gpu::GpuSampler::new(std::sync::Arc::new(ctx), &model.denoiser)?;
+            Ok(Self { model, backend: Backend::Gpu(Box::new(sampler)), description })
+        };
+        let cpu = |model: Model| Self { model, backend: Backend::Cpu, description: "CPU (ndarray reference path)".into() };
+        match device {
+            Device::Cpu => Ok(cpu(model)),
+            Device::Gpu => gpu(AdapterPolicy::AllowSoftware, model),
+            Device::Auto => match GpuContext::new(AdapterPolicy::HardwareOnly) {
+                Ok(_) => gpu(AdapterPolicy::HardwareOnly, model),
+                Err(e) => {
+                    log::info!("device auto: using the CPU ({e})");
+                    Ok(cpu(model))
+                }
+            },
+        }
+    }
+
+    /// The model this generator runs.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Which device runs the sampler, in words.
+    pub fn backend_description(&self) -> &str {
+        &self.description
+    }
+
+    /// Audio in, motion out (see [`s2m_core::pipeline::generate`]).
+    pub fn generate(&mut self, input: &AudioInput<'_>, opts: &GenerateOptions) -> Result<Motion> {
+        match &mut self.backend {
+            Backend::Cpu => {
+                let mut sampler = CpuSampler::new(&self.model.denoiser);
+                Ok(s2m_core::pipeline::generate(&self.model, input, opts, &mut sampler)?)
+            }
+            Backend::Gpu(sampler) => {
+                let sampler: &mut dyn Sampler = sampler.as_mut();
+                Ok(s2m_core::pipeline::generate(&self.model, input, opts, sampler)?)
+            }
+        }
+    }
+}

@@ -1,1 +1,306 @@
-fn main() {}
+//! `s2m` — the command-line tool. Exit codes: 0 success, 1 error (one line on stderr, the
+//! cause chain joined by ": "), 2 usage error (from clap).
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use ndarray::{Array1, Array3, Array4, ArrayD, Axis, Ix1};
+use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+
+use s2m::core::audio::Downmix;
+use s2m::core::diffusion::SamplerKind;
+use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
+use s2m::{Device, Generator};
+
+#[derive(Parser, Debug)]
+#[command(name = "s2m", version, about = "Speech in, upper-body and hand motion out (30 fps SMPL-X axis-angle).")]
+struct Cli {
+    /// Log more (repeat for more detail); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Generate motion [frames, 129] (or [samples, frames, 129]) from a WAV file.
+    Generate(GenerateArgs),
+    /// Write the raw Kaldi log-mel fbank [frames, 80] (16 kHz, before gcmvn).
+    Fbank {
+        audio: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
+        downmix: DownmixArg,
+    },
+    /// Write the prosody vector [E] the encoder computes for a WAV file.
+    Prosody {
+        audio: PathBuf,
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+        #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
+        downmix: DownmixArg,
+    },
+    /// Print a model file's config, parameter count, provenance and licence.
+    Info {
+        model: PathBuf,
+        /// Print the full config as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct GenerateArgs {
+    /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
+    audio: PathBuf,
+    /// Model file (.safetensors written by weights-export).
+    #[arg(long)]
+    model: PathBuf,
+    /// Output .npy: [frames, 129] float32, or [samples, frames, 129] with --num-samples > 1.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Diffusion steps kept (DDPM default: all 1000; DDIM default: 50).
+    #[arg(long)]
+    steps: Option<usize>,
+    #[arg(long, value_enum, default_value_t = SamplerArg::Ddpm)]
+    sampler: SamplerArg,
+    /// DDIM η (0 = deterministic).
+    #[arg(long, default_value_t = 0.0)]
+    eta: f32,
+    /// Classifier-free guidance scale (default: the model's, 2.5).
+    #[arg(long)]
+    guidance: Option<f32>,
+    /// Seed of the portable noise generator (sample b uses seed + b).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of motion samples for the same audio.
+    #[arg(long, default_value_t = 1)]
+    num_samples: usize,
+    /// Injected noise .npy: x_T [frames, 129], or [K+1, frames, 129] = x_T then each step's z.
+    #[arg(long)]
+    noise: Option<PathBuf>,
+    /// Prosody vector .npy [E] to use instead of the encoder's output.
+    #[arg(long)]
+    prosody: Option<PathBuf>,
+    /// Where to run the sampler. auto: a hardware GPU if there is one, else the CPU.
+    /// gpu: any adapter, a software one (lavapipe) included.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Auto)]
+    device: DeviceArg,
+    #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
+    downmix: DownmixArg,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SamplerArg {
+    Ddpm,
+    Ddim,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum DeviceArg {
+    Cpu,
+    Gpu,
+    Auto,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum DownmixArg {
+    /// Average all channels.
+    Average,
+    /// Use channel 0 only (what SeamlessExpressive's front end does).
+    Channel0,
+}
+
+impl From<DownmixArg> for Downmix {
+    fn from(d: DownmixArg) -> Self {
+        match d {
+            DownmixArg::Average => Downmix::Average,
+            DownmixArg::Channel0 => Downmix::Channel0,
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let level = match cli.verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level))
+        .format_timestamp(None)
+        .init();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if is_broken_pipe(&e) {
+                return ExitCode::SUCCESS;
+            }
+            let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            eprintln!("s2m: error: {}", chain.join(": "));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain()
+        .filter_map(|c| c.downcast_ref::<std::io::Error>())
+        .any(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Generate(args) => generate(args),
+        Command::Fbank { audio, output, downmix } => {
+            let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
+            let feats = s2m::core::audio::fbank_from_waveform(&wave)?;
+            write_npy_atomic(&output, &feats)
+        }
+        Command::Prosody { audio, model, output, downmix } => {
+            let model = Model::load(&model)?;
+            let wave = s2m::core::pipeline::load_16k(&AudioInput::Path(&audio), downmix.into())?;
+            let e = model.prosody(&wave)?;
+            write_npy_atomic(&output, &e)
+        }
+        Command::Info { model, json } => info(&model, json),
+    }
+}
+
+fn generate(a: GenerateArgs) -> Result<()> {
+    let model = Model::load(&a.model)?;
+    let mut opts = GenerateOptions {
+        sampler: match a.sampler {
+            SamplerArg::Ddpm => SamplerKind::Ddpm,
+            SamplerArg::Ddim => SamplerKind::Ddim { eta: a.eta },
+        },
+        steps: a.steps,
+        guidance: a.guidance,
+        seed: a.seed,
+        num_samples: a.num_samples,
+        downmix: a.downmix.into(),
+        ..GenerateOptions::default()
+    };
+    if let Some(p) = &a.prosody {
+        let e: Array1<f32> = read_npy(p)?
+            .into_dimensionality::<Ix1>()
+            .with_context(|| format!("{}: prosody must be a 1-D array", p.display()))?;
+        opts.prosody = Some(e);
+    }
+    if let Some(p) = &a.noise {
+        let (x_t, z) = split_noise(read_npy(p)?).with_context(|| p.display().to_string())?;
+        if a.num_samples != 1 {
+            bail!("{}: --noise holds one sample's noise; use --num-samples 1", p.display());
+        }
+        opts.noise_x_t = Some(x_t);
+        opts.noise_z = z;
+    }
+    let device = match a.device {
+        DeviceArg::Cpu => Device::Cpu,
+        DeviceArg::Gpu => Device::Gpu,
+        DeviceArg::Auto => Device::Auto,
+    };
+    let mut generator = Generator::new(model, device)?;
+    log::info!("sampling on {}", generator.backend_description());
+    let motion = generator.generate(&AudioInput::Path(&a.audio), &opts)?;
+    if a.num_samples == 1 {
+        write_npy_atomic(&a.output, &motion.data.index_axis(Axis(0), 0))
+    } else {
+        write_npy_atomic(&a.output, &motion.data)
+    }
+}
+
+/// `[N, 129]` → x_T only; `[K+1, N, 129]` → x_T and K step draws. Both become batch 1.
+fn split_noise(arr: ArrayD<f32>) -> Result<(Array3<f32>, Option<Array4<f32>>)> {
+    match arr.ndim() {
+        2 => Ok((arr.insert_axis(Axis(0)).into_dimensionality()?, None)),
+        3 => {
+            let k1 = arr.shape()[0];
+            if k1 < 2 {
+                bail!("noise [K+1, frames, 129] needs K >= 1, got shape {:?}", arr.shape());
+            }
+            let x_t = arr.index_axis(Axis(0), 0).to_owned().insert_axis(Axis(0));
+            let z = arr.slice_axis(Axis(0), (1..).into()).to_owned().insert_axis(Axis(0));
+            Ok((x_t.into_dimensionality()?, Some(z.into_dimensionality()?)))
+        }
+        n => bail!("noise must be [frames, 129] or [K+1, frames, 129], got {n} dimensions {:?}", arr.shape()),
+    }
+}
+
+fn read_npy(path: &Path) -> Result<ArrayD<f32>> {
+    let f = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    ArrayD::<f32>::read_npy(BufReader::new(f)).with_context(|| format!("{}: not a float32 .npy array", path.display()))
+}
+
+/// Write an array as .npy to a temporary file beside `path`, then rename it into place, so a
+/// failure never leaves a partial output.
+fn write_npy_atomic<A, D>(path: &Path, arr: &ndarray::ArrayBase<A, D>) -> Result<()>
+where
+    A: ndarray::Data<Elem = f32>,
+    D: ndarray::Dimension,
+{
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path.file_name().with_context(|| format!("{}: not a file path", path.display()))?;
+    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    let result = (|| -> Result<()> {
+        let f = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
+        let mut w = BufWriter::new(f);
+        arr.write_npy(&mut w).with_context(|| format!("{}: write failed", tmp.display()))?;
+        w.flush()?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot rename into place", path.display()))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn info(path: &Path, json: bool) -> Result<()> {
+    let model = Model::load(path)?;
+    let c = &model.config;
+    if json {
+        println!("{}", serde_json::to_string_pretty(c)?);
+        return Ok(());
+    }
+    let d = &c.denoiser;
+    let e = &c.prosody_encoder;
+    println!("file:        {}", path.display());
+    println!("preset:      {}", c.preset);
+    println!("parameters:  {}", model.n_params);
+    println!(
+        "denoiser:    MDM d={} heads={} layers={} ff={} prosody_dim={}",
+        d.latent_dim, d.num_heads, d.num_layers, d.ff_size, d.prosody_dim
+    );
+    println!(
+        "encoder:     ECAPA-TDNN channels={:?} kernels={:?} dilations={:?} embed={}",
+        e.channels, e.kernel_sizes, e.dilations, e.embed_dim
+    );
+    println!(
+        "diffusion:   {} steps, {} schedule, predicts {}, guidance {}",
+        c.diffusion.steps, c.diffusion.noise_schedule, c.diffusion.predict, c.diffusion.guidance_scale
+    );
+    println!(
+        "motion:      {} values/frame at {} fps, at most {} frames ({:.1} s)",
+        c.motion.dim,
+        c.motion.fps,
+        c.motion.max_frames,
+        c.motion.max_frames as f64 / c.motion.fps as f64
+    );
+    println!("data:        {}", c.provenance.data);
+    println!("licence:     {}", c.provenance.licence);
+    println!("date:        {}", c.provenance.date);
+    println!("command:     {}", c.provenance.command);
+    Ok(())
+}

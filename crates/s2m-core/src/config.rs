@@ -1,1 +1,568 @@
-//! TODO
+//! The model configuration that travels with the weights (`__metadata__["config"]`, format v1;
+//! see `weights-export/README.md`).
+//!
+//! Each field names the hyper-parameter it mirrors in the original code: MDM
+//! (`model/mdm.py`), SeamlessExpressive's `ECAPA_TDNN` (`models/pretssel/ecapa_tdnn.py`) and
+//! guided-diffusion / MDM's `gaussian_diffusion.py`. [`ModelConfig::validate`] rejects anything
+//! this implementation does not compute (we implement only the SPEC front end and model).
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::weights::WeightsFile;
+
+/// The model-file format version(s) this crate reads.
+pub const SUPPORTED_FORMAT_VERSIONS: &[u32] = &[1];
+
+/// Everything needed to run a model file, as stored in its metadata.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Model-file format version (must equal `__metadata__["format_version"]`).
+    pub format_version: u32,
+    /// Name of the size preset the file was made with (`tiny`, `demo`, `paper`, ...); informative.
+    pub preset: String,
+    /// Audio front end (SPEC §1).
+    pub audio: AudioConfig,
+    /// Expressivity encoder (SPEC §2).
+    pub prosody_encoder: EcapaConfig,
+    /// MDM denoiser (SPEC §3).
+    pub denoiser: DenoiserConfig,
+    /// Diffusion schedule and sampling defaults (SPEC §4).
+    pub diffusion: DiffusionConfig,
+    /// Motion layout (SPEC §6).
+    pub motion: MotionConfig,
+    /// Where the weights came from.
+    pub provenance: Provenance,
+}
+
+/// Audio front end constants.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AudioConfig {
+    /// Rate the fbank runs at (fairseq2 / Seamless `sample_rate`, 16000 Hz).
+    pub sample_rate: u32,
+    /// Factor applied to the [-1, 1] waveform before the fbank (fairseq2's `waveform_scale`, 2^15).
+    pub waveform_scale: f64,
+    /// Kaldi fbank options.
+    pub fbank: FbankConfig,
+}
+
+/// Kaldi fbank options (kaldi-native-fbank / `torchaudio.compliance.kaldi.fbank` names).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FbankConfig {
+    /// `num_mel_bins` (80).
+    pub num_mel_bins: usize,
+    /// `frame_length` in samples (400 = 25 ms at 16 kHz; Kaldi gives milliseconds).
+    pub frame_length: usize,
+    /// `frame_shift` in samples (160 = 10 ms).
+    pub frame_shift: usize,
+    /// FFT size (`round_to_power_of_two` of the frame length: 512).
+    pub n_fft: usize,
+    /// `preemphasis_coefficient` (0.97).
+    pub preemphasis: f64,
+    /// `window_type` ("povey").
+    pub window: String,
+    /// `low_freq` in Hz (20).
+    pub low_freq: f64,
+    /// `high_freq` in Hz (8000; Kaldi's 0 = Nyquist).
+    pub high_freq: f64,
+    /// Log floor (Kaldi's `energy_floor` / FLT_EPSILON applied to mel energies: 1.1920929e-07).
+    pub energy_floor: f64,
+    /// `dither` (0).
+    pub dither: f64,
+    /// `snip_edges` (true).
+    pub snip_edges: bool,
+    /// `remove_dc_offset` (true).
+    pub remove_dc_offset: bool,
+    /// `use_energy` (false).
+    pub use_energy: bool,
+    /// `use_log_fbank` (true).
+    pub use_log_fbank: bool,
+}
+
+/// SeamlessExpressive `ECAPA_TDNN` constructor arguments.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EcapaConfig {
+    /// `input_dim` — fbank bins (80).
+    pub input_dim: usize,
+    /// `channels` — output channels of blocks.0, each SE-Res2Net block, and mfa (last).
+    pub channels: Vec<usize>,
+    /// `kernel_sizes`, one per entry of `channels`.
+    pub kernel_sizes: Vec<usize>,
+    /// `dilations`, one per entry of `channels`.
+    pub dilations: Vec<usize>,
+    /// `res2net_scale` — number of Res2Net chunks.
+    pub res2net_scale: usize,
+    /// `se_channels` — squeeze-excitation bottleneck width.
+    pub se_channels: usize,
+    /// `attention_channels` — width of the attentive statistics pooling TDNN.
+    pub attention_channels: usize,
+    /// `global_context` — ASP sees `[x; mean; std]` rather than `x`.
+    pub global_context: bool,
+    /// `embed_dim` — embedding size (must equal the denoiser's `prosody_dim`).
+    pub embed_dim: usize,
+    /// LayerNorm / statistics eps (hard-coded 1e-12 in Seamless).
+    pub eps: f64,
+}
+
+/// MDM constructor arguments (`model/mdm.py`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DenoiserConfig {
+    /// `njoints · nfeats` — values per frame (129).
+    pub motion_dim: usize,
+    /// `latent_dim` — transformer width d.
+    pub latent_dim: usize,
+    /// `num_heads`.
+    pub num_heads: usize,
+    /// `num_layers`.
+    pub num_layers: usize,
+    /// `ff_size` — `dim_feedforward` of each encoder layer.
+    pub ff_size: usize,
+    /// `dropout` (training only; inference ignores it).
+    pub dropout: f64,
+    /// `activation` — must be "gelu" (exact erf GELU).
+    pub activation: String,
+    /// Input width of `embed_prosody` (MDM's `clip_dim`, here the prosody embedding size).
+    pub prosody_dim: usize,
+    /// `max_len` of `PositionalEncoding` (5000): rows of the pe table.
+    pub max_len: usize,
+    /// `layer_norm_eps` of `nn.TransformerEncoderLayer` (1e-5).
+    pub layer_norm_eps: f64,
+}
+
+/// Gaussian diffusion settings (MDM's `create_gaussian_diffusion`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DiffusionConfig {
+    /// `diffusion_steps` T (1000).
+    pub steps: usize,
+    /// `noise_schedule` ("cosine").
+    pub noise_schedule: String,
+    /// The cosine schedule's offset s (0.008).
+    pub cosine_s: f64,
+    /// `max_beta` (0.999).
+    pub max_beta: f64,
+    /// Model output: "x0" (MDM's `predict_xstart=True`).
+    pub predict: String,
+    /// Variance type: "fixed_small" (`ModelVarType.FIXED_SMALL`).
+    pub variance: String,
+    /// Default classifier-free guidance scale (`guidance_param`, 2.5).
+    pub guidance_scale: f32,
+    /// Training-time condition dropout (`cond_mask_prob`, 0.1).
+    pub cond_drop_prob: f64,
+}
+
+/// Motion layout (SPEC §6).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MotionConfig {
+    /// Frames per second (30).
+    pub fps: u32,
+    /// Values per frame (129 = 43 joints × 3).
+    pub dim: usize,
+    /// "axis_angle_radians".
+    pub representation: String,
+    /// SMPL-X joint index of each 3-value group, in frame order.
+    pub smplx_joints: Vec<usize>,
+    /// Names of those joints.
+    pub joint_names: Vec<String>,
+    /// The 55 SMPL-X parents (-1 for the root).
+    pub smplx_parents: Vec<i64>,
+    /// Whether hand rotations are absolute (true) or relative to SMPL-X's mean hand (false).
+    pub flat_hand_mean: bool,
+    /// Longest sequence the model was trained on (`num_frames`); ≤ `max_len - 1`.
+    pub max_frames: usize,
+}
+
+/// Provenance of the weights (informative; shown by `s2m info`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// Training data (or "random initialisation").
+    pub data: String,
+    /// Licence of the weights.
+    pub licence: String,
+    /// Date the file was written.
+    pub date: String,
+    /// Command that wrote it.
+    pub command: String,
+    /// Random seed, when one was used.
+    #[serde(default)]
+    pub seed: Option<i64>,
+    /// torch version of the exporter.
+    pub torch_version: String,
+}
+
+fn bad(msg: impl Into<String>) -> Error {
+    Error::Config(msg.into())
+}
+
+impl ModelConfig {
+    /// Read the config from a safetensors `__metadata__` map: `format` must be "s2m",
+    /// `format_version` a supported version, `config` valid JSON that passes [`Self::validate`].
+    pub fn from_metadata(meta: &HashMap<String, String>) -> Result<Self> {
+        match meta.get("format").map(String::as_str) {
+            Some("s2m") => {}
+            Some(other) => return Err(bad(format!("metadata `format` is {other:?}, expected \"s2m\""))),
+            None => return Err(bad("metadata has no `format` key (not an s2m model file)")),
+        }
+        let supported = SUPPORTED_FORMAT_VERSIONS.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ");
+        let version = meta.get("format_version").ok_or_else(|| bad("metadata has no `format_version` key"))?;
+        let v: u32 =
+            version.trim().parse().ok().filter(|v| SUPPORTED_FORMAT_VERSIONS.contains(v)).ok_or_else(|| {
+                bad(format!("unsupported model format version {version:?} (this build reads: {supported})"))
+            })?;
+        let json = meta.get("config").ok_or_else(|| bad("metadata has no `config` key"))?;
+        let cfg: ModelConfig = serde_json::from_str(json)
+            .map_err(|e| bad(format!("metadata `config` is not a valid v{v} config: {e}")))?;
+        if cfg.format_version != v {
+            return Err(bad(format!(
+                "config.format_version = {} but metadata format_version = {version:?}",
+                cfg.format_version
+            )));
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// [`Self::from_metadata`] on a file's metadata (a file without metadata is an error naming it).
+    pub fn from_weights(file: &WeightsFile) -> Result<Self> {
+        let meta =
+            file.metadata().ok_or_else(|| bad(format!("{}: no __metadata__ (not an s2m model file)", file.name())))?;
+        Self::from_metadata(meta).map_err(|e| match e {
+            Error::Config(m) => Error::Config(format!("{}: {m}", file.name())),
+            other => other,
+        })
+    }
+
+    /// Check every constraint this implementation relies on; errors name the field.
+    pub fn validate(&self) -> Result<()> {
+        self.audio.validate()?;
+        self.prosody_encoder.validate()?;
+        self.denoiser.validate()?;
+        self.diffusion.validate()?;
+        self.motion.validate()?;
+        let (e, d, m) = (&self.prosody_encoder, &self.denoiser, &self.motion);
+        if e.input_dim != self.audio.fbank.num_mel_bins {
+            return Err(bad(format!(
+                "prosody_encoder.input_dim = {} but audio.fbank.num_mel_bins = {}",
+                e.input_dim, self.audio.fbank.num_mel_bins
+            )));
+        }
+        if e.embed_dim != d.prosody_dim {
+            return Err(bad(format!(
+                "prosody_encoder.embed_dim = {} but denoiser.prosody_dim = {} (they must be equal)",
+                e.embed_dim, d.prosody_dim
+            )));
+        }
+        if m.dim != d.motion_dim {
+            return Err(bad(format!("motion.dim = {} but denoiser.motion_dim = {}", m.dim, d.motion_dim)));
+        }
+        if m.max_frames + 1 > d.max_len {
+            return Err(bad(format!(
+                "motion.max_frames = {} needs max_frames + 1 <= denoiser.max_len = {}",
+                m.max_frames, d.max_len
+            )));
+        }
+        if self.diffusion.steps > d.max_len {
+            return Err(bad(format!(
+                "diffusion.steps = {} exceeds denoiser.max_len = {} (the timestep embedding reads pe[t])",
+                self.diffusion.steps, d.max_len
+            )));
+        }
+        Ok(())
+    }
+}
+
+impl AudioConfig {
+    fn validate(&self) -> Result<()> {
+        if self.sample_rate != 16000 {
+            return Err(bad(format!("audio.sample_rate = {}; only 16000 is supported", self.sample_rate)));
+        }
+        if self.waveform_scale != 32768.0 {
+            return Err(bad(format!("audio.waveform_scale = {}; only 32768 is supported", self.waveform_scale)));
+        }
+        self.fbank.validate()
+    }
+}
+
+impl FbankConfig {
+    fn validate(&self) -> Result<()> {
+        // We implement exactly the SPEC §1 front end; anything else would silently differ.
+        fn need<T: PartialEq + std::fmt::Debug>(name: &str, found: &T, want: T) -> Result<()> {
+            if *found == want {
+                Ok(())
+            } else {
+                Err(bad(format!(
+                    "audio.fbank.{name} = {found:?}; only {want:?} is supported (the SPEC §1 Kaldi fbank)"
+                )))
+            }
+        }
+        need("num_mel_bins", &self.num_mel_bins, 80)?;
+        need("frame_length", &self.frame_length, 400)?;
+        need("frame_shift", &self.frame_shift, 160)?;
+        need("n_fft", &self.n_fft, 512)?;
+        need("preemphasis", &self.preemphasis, 0.97)?;
+        need("window", &self.window.as_str(), "povey")?;
+        need("low_freq", &self.low_freq, 20.0)?;
+        need("high_freq", &self.high_freq, 8000.0)?;
+        need("energy_floor", &self.energy_floor, f32::EPSILON as f64)?;
+        need("dither", &self.dither, 0.0)?;
+        need("snip_edges", &self.snip_edges, true)?;
+        need("remove_dc_offset", &self.remove_dc_offset, true)?;
+        need("use_energy", &self.use_energy, false)?;
+        need("use_log_fbank", &self.use_log_fbank, true)
+    }
+}
+
+impl EcapaConfig {
+    /// Check the encoder's shape constraints (those Seamless asserts, and odd kernels so that
+    /// the `d·(k-1)/2` padding keeps the length).
+    pub fn validate(&self) -> Result<()> {
+        let n = self.channels.len();
+        if n < 3 {
+            return Err(bad(format!(
+                "prosody_encoder.channels has {n} entries; need at least 3 (blocks.0, >= 1 SE-Res2Net block, mfa)"
+            )));
+        }
+        if self.kernel_sizes.len() != n || self.dilations.len() != n {
+            return Err(bad(format!(
+                "prosody_encoder: channels, kernel_sizes, dilations have lengths {n}, {}, {} (must be equal)",
+                self.kernel_sizes.len(),
+                self.dilations.len()
+            )));
+        }
+        for (name, v) in [
+            ("input_dim", self.input_dim),
+            ("res2net_scale", self.res2net_scale),
+            ("se_channels", self.se_channels),
+            ("attention_channels", self.attention_channels),
+            ("embed_dim", self.embed_dim),
+        ] {
+            if v == 0 {
+                return Err(bad(format!("prosody_encoder.{name} must be positive")));
+            }
+        }
+        for i in 0..n {
+            if self.channels[i] == 0 || self.dilations[i] == 0 {
+                return Err(bad(format!("prosody_encoder: channels[{i}] and dilations[{i}] must be positive")));
+            }
+            if self.kernel_sizes[i] % 2 == 0 {
+                return Err(bad(format!(
+                    "prosody_encoder.kernel_sizes[{i}] = {}; only odd kernels keep the frame count",
+                    self.kernel_sizes[i]
+                )));
+            }
+        }
+        for i in 1..n - 1 {
+            if self.channels[i] % self.res2net_scale != 0 {
+                return Err(bad(format!(
+                    "prosody_encoder.channels[{i}] = {} is not divisible by res2net_scale = {}",
+                    self.channels[i], self.res2net_scale
+                )));
+            }
+        }
+        let cat: usize = self.channels[1..n - 1].iter().sum();
+        if cat != self.channels[n - 1] {
+            return Err(bad(format!(
+                "prosody_encoder.channels: the SE-Res2Net outputs concatenate to {cat} channels but mfa (last) has {}",
+                self.channels[n - 1]
+            )));
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return Err(bad(format!("prosody_encoder.eps = {} must be positive", self.eps)));
+        }
+        Ok(())
+    }
+}
+
+impl DenoiserConfig {
+    /// Check the denoiser's shape constraints.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("motion_dim", self.motion_dim),
+            ("latent_dim", self.latent_dim),
+            ("num_heads", self.num_heads),
+            ("num_layers", self.num_layers),
+            ("ff_size", self.ff_size),
+            ("prosody_dim", self.prosody_dim),
+            ("max_len", self.max_len),
+        ] {
+            if v == 0 {
+                return Err(bad(format!("denoiser.{name} must be positive")));
+            }
+        }
+        if self.motion_dim != 129 {
+            return Err(bad(format!("denoiser.motion_dim = {}; the motion layout has 129 values", self.motion_dim)));
+        }
+        if self.latent_dim % self.num_heads != 0 {
+            return Err(bad(format!(
+                "denoiser.num_heads = {} does not divide latent_dim = {}",
+                self.num_heads, self.latent_dim
+            )));
+        }
+        if self.latent_dim % 2 != 0 {
+            return Err(bad(format!("denoiser.latent_dim = {} must be even (sin/cos pairs)", self.latent_dim)));
+        }
+        if self.activation != "gelu" {
+            return Err(bad(format!("denoiser.activation = {:?}; only \"gelu\" is supported", self.activation)));
+        }
+        if self.max_len < 2 {
+            return Err(bad(format!("denoiser.max_len = {} must be at least 2", self.max_len)));
+        }
+        if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
+            return Err(bad(format!("denoiser.layer_norm_eps = {} must be positive", self.layer_norm_eps)));
+        }
+        Ok(())
+    }
+}
+
+impl DiffusionConfig {
+    fn validate(&self) -> Result<()> {
+        if self.steps == 0 {
+            return Err(bad("diffusion.steps must be positive"));
+        }
+        if self.noise_schedule != "cosine" {
+            return Err(bad(format!(
+                "diffusion.noise_schedule = {:?}; only \"cosine\" is supported",
+                self.noise_schedule
+            )));
+        }
+        if self.predict != "x0" {
+            return Err(bad(format!("diffusion.predict = {:?}; only \"x0\" is supported", self.predict)));
+        }
+        if self.variance != "fixed_small" {
+            return Err(bad(format!("diffusion.variance = {:?}; only \"fixed_small\" is supported", self.variance)));
+        }
+        if !(self.cosine_s.is_finite() && self.cosine_s >= 0.0) {
+            return Err(bad(format!("diffusion.cosine_s = {} must be finite and >= 0", self.cosine_s)));
+        }
+        if !(self.max_beta > 0.0 && self.max_beta < 1.0) {
+            return Err(bad(format!("diffusion.max_beta = {} must be in (0, 1)", self.max_beta)));
+        }
+        if !self.guidance_scale.is_finite() {
+            return Err(bad(format!("diffusion.guidance_scale = {} must be finite", self.guidance_scale)));
+        }
+        Ok(())
+    }
+}
+
+impl MotionConfig {
+    fn validate(&self) -> Result<()> {
+        if self.fps == 0 {
+            return Err(bad("motion.fps must be positive"));
+        }
+        if self.representation != "axis_angle_radians" {
+            return Err(bad(format!(
+                "motion.representation = {:?}; only \"axis_angle_radians\" is supported",
+                self.representation
+            )));
+        }
+        if self.smplx_joints.len() * 3 != self.dim {
+            return Err(bad(format!(
+                "motion.smplx_joints has {} joints but motion.dim = {} (3 values per joint)",
+                self.smplx_joints.len(),
+                self.dim
+            )));
+        }
+        if self.joint_names.len() != self.smplx_joints.len() {
+            return Err(bad(format!(
+                "motion.joint_names has {} names for {} joints",
+                self.joint_names.len(),
+                self.smplx_joints.len()
+            )));
+        }
+        if let Some(&j) = self.smplx_joints.iter().find(|&&j| j >= self.smplx_parents.len()) {
+            return Err(bad(format!(
+                "motion.smplx_joints contains {j}, outside the {} SMPL-X parents",
+                self.smplx_parents.len()
+            )));
+        }
+        if self.max_frames == 0 {
+            return Err(bad("motion.max_frames must be positive"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A valid tiny config (the README's example), as JSON.
+    pub(crate) fn tiny_json() -> serde_json::Value {
+        let joints: Vec<usize> = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21].into_iter().chain(25..55).collect();
+        let names: Vec<String> = joints.iter().map(|j| format!("j{j}")).collect();
+        let parents: Vec<i64> = std::iter::once(-1).chain((1..55).map(|i| (i - 1) / 2)).collect();
+        serde_json::json!({
+            "format_version": 1, "preset": "tiny",
+            "audio": {"sample_rate": 16000, "waveform_scale": 32768.0,
+                "fbank": {"num_mel_bins": 80, "frame_length": 400, "frame_shift": 160, "n_fft": 512,
+                          "preemphasis": 0.97, "window": "povey", "low_freq": 20.0, "high_freq": 8000.0,
+                          "energy_floor": 1.1920928955078125e-07, "dither": 0.0, "snip_edges": true,
+                          "remove_dc_offset": true, "use_energy": false, "use_log_fbank": true}},
+            "prosody_encoder": {"input_dim": 80, "channels": [16,16,16,16,48], "kernel_sizes": [5,3,3,3,1],
+                "dilations": [1,2,3,4,1], "res2net_scale": 8, "se_channels": 8, "attention_channels": 8,
+                "global_context": true, "embed_dim": 16, "eps": 1e-12},
+            "denoiser": {"motion_dim": 129, "latent_dim": 32, "num_heads": 2, "num_layers": 2, "ff_size": 64,
+                "dropout": 0.1, "activation": "gelu", "prosody_dim": 16, "max_len": 5000, "layer_norm_eps": 1e-5},
+            "diffusion": {"steps": 1000, "noise_schedule": "cosine", "cosine_s": 0.008, "max_beta": 0.999,
+                "predict": "x0", "variance": "fixed_small", "guidance_scale": 2.5, "cond_drop_prob": 0.1},
+            "motion": {"fps": 30, "dim": 129, "representation": "axis_angle_radians", "smplx_joints": joints,
+                "joint_names": names, "smplx_parents": parents, "flat_hand_mean": false, "max_frames": 64},
+            "provenance": {"data": "random", "licence": "MIT OR Apache-2.0", "date": "2026-12-13",
+                "command": "test", "seed": 0, "torch_version": "2.11.0"}
+        })
+    }
+
+    fn meta(cfg: &serde_json::Value, version: &str) -> HashMap<String, String> {
+        HashMap::from([
+            ("format".to_string(), "s2m".to_string()),
+            ("format_version".to_string(), version.to_string()),
+            ("config".to_string(), cfg.to_string()),
+        ])
+    }
+
+    fn err_of(cfg: &serde_json::Value) -> String {
+        ModelConfig::from_metadata(&meta(cfg, "1")).expect_err("must fail").to_string()
+    }
+
+    #[test]
+    fn tiny_config_parses() {
+        let cfg = ModelConfig::from_metadata(&meta(&tiny_json(), "1")).expect("valid");
+        assert_eq!(cfg.denoiser.latent_dim, 32);
+        assert_eq!(cfg.prosody_encoder.channels, vec![16, 16, 16, 16, 48]);
+    }
+
+    #[test]
+    fn unknown_version_names_found_and_supported() {
+        let e = ModelConfig::from_metadata(&meta(&tiny_json(), "7")).expect_err("v7").to_string();
+        assert!(e.contains("\"7\"") && e.contains("reads: 1"), "{e}");
+        let mut m = meta(&tiny_json(), "1");
+        m.insert("format".into(), "gguf".into());
+        assert!(ModelConfig::from_metadata(&m).expect_err("format").to_string().contains("gguf"));
+    }
+
+    #[test]
+    fn invalid_configs_are_rejected_with_the_field_named() {
+        let mut c = tiny_json();
+        c["denoiser"]["num_heads"] = 3.into();
+        assert!(err_of(&c).contains("num_heads = 3"));
+        let mut c = tiny_json();
+        c["audio"]["fbank"]["num_mel_bins"] = 64.into();
+        assert!(err_of(&c).contains("num_mel_bins = 64"));
+        let mut c = tiny_json();
+        c["prosody_encoder"]["embed_dim"] = 8.into();
+        assert!(err_of(&c).contains("embed_dim = 8"));
+        let mut c = tiny_json();
+        c["motion"]["max_frames"] = 5000.into();
+        assert!(err_of(&c).contains("max_frames = 5000"));
+        let mut c = tiny_json();
+        c["denoiser"]["activation"] = "relu".into();
+        assert!(err_of(&c).contains("relu"));
+        let mut c = tiny_json();
+        c["prosody_encoder"]["channels"] = serde_json::json!([16, 16, 16, 16, 40]);
+        assert!(err_of(&c).contains("mfa"));
+        let mut c = tiny_json();
+        c["denoiser"].as_object_mut().map(|o| o.remove("latent_dim"));
+        assert!(err_of(&c).contains("latent_dim"));
+    }
+}

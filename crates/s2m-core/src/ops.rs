@@ -4,7 +4,10 @@
 //! against them op by op (NMSE). Layouts follow PyTorch: a Linear weight is
 //! `[out, in]`, activations are row-major `[rows, features]`.
 
-use ndarray::{Array1, Array2, ArrayView1, ArrayView2, ArrayViewMut2, Axis, Zip};
+use ndarray::{Array1, Array2, Array3, ArrayView1, ArrayView2, ArrayView3, ArrayViewMut2, Axis, Zip};
+
+use crate::error::Result;
+use crate::weights::Weights;
 
 /// `y = x · wᵀ + b` for `x [m, in]`, `w [out, in]` (PyTorch `nn.Linear`).
 pub fn linear(x: ArrayView2<f32>, w: ArrayView2<f32>, b: Option<ArrayView1<f32>>) -> Array2<f32> {
@@ -99,6 +102,129 @@ pub fn positional_encoding(len: usize, d: usize) -> Array2<f32> {
     pe
 }
 
+/// 1-D convolution over time (PyTorch `nn.Conv1d`, stride 1, groups 1), frame-major:
+/// `x [T, in]`, `w [out, in, k]` (PyTorch layout), zero padding of `padding` frames on both
+/// sides, `dilation` between taps. Returns `[T + 2·padding - dilation·(k-1), out]`:
+///
+/// `y[t, o] = b[o] + Σ_{c, j} w[o, c, j] · x[t + j·dilation - padding, c]` (x = 0 outside `0..T`).
+///
+/// Computed as im2col + one matmul: row t of the column matrix holds the k taps
+/// `x[t + j·d - p, :]` side by side, against the weight re-laid out as `[out, k·in]`.
+pub fn conv1d(
+    x: ArrayView2<f32>,
+    w: ArrayView3<f32>,
+    b: Option<ArrayView1<f32>>,
+    dilation: usize,
+    padding: usize,
+) -> Array2<f32> {
+    let (t_in, c_in) = x.dim();
+    let (c_out, w_in, k) = w.dim();
+    assert_eq!(w_in, c_in, "conv1d: weight expects {w_in} input channels, input has {c_in}");
+    let t_out = (t_in + 2 * padding).saturating_sub(dilation * (k.max(1) - 1));
+    let mut y = if k == 1 && padding == 0 {
+        x.dot(&w.index_axis(Axis(2), 0).t())
+    } else {
+        // wm[o, j·in + c] = w[o, c, j]
+        let wm = Array2::from_shape_fn((c_out, k * c_in), |(o, jc)| w[[o, jc % c_in, jc / c_in]]);
+        let mut cols = Array2::<f32>::zeros((t_out, k * c_in));
+        for (t, mut row) in cols.axis_iter_mut(Axis(0)).enumerate() {
+            for j in 0..k {
+                let src = (t + j * dilation) as isize - padding as isize;
+                if src >= 0 && (src as usize) < t_in {
+                    row.slice_mut(ndarray::s![j * c_in..(j + 1) * c_in]).assign(&x.row(src as usize));
+                }
+            }
+        }
+        cols.dot(&wm.t())
+    };
+    if let Some(b) = b {
+        y += &b;
+    }
+    y
+}
+
+// ---------------------------------------------------------------------------------------------
+// Layers: plain structs of PyTorch-layout weights, loaded by state-dict key (`weight`, `bias`).
+
+/// Mirrors `torch.nn.Linear`: `weight [out, in]`, `bias [out]` (keys `weight`, `bias`).
+#[derive(Clone, Debug)]
+pub struct Linear {
+    /// `[out, in]`, row-major (PyTorch layout).
+    pub weight: Array2<f32>,
+    /// `[out]`.
+    pub bias: Array1<f32>,
+}
+
+impl Linear {
+    /// Load `{prefix}.weight [out, in]` and `{prefix}.bias [out]`.
+    pub fn load(w: &Weights, in_dim: usize, out_dim: usize) -> Result<Self> {
+        Ok(Self { weight: w.get2("weight", [out_dim, in_dim])?, bias: w.get1("bias", out_dim)? })
+    }
+    /// `x [m, in] → [m, out]`.
+    pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
+        linear(x, self.weight.view(), Some(self.bias.view()))
+    }
+    /// Number of parameters.
+    pub fn n_params(&self) -> usize {
+        self.weight.len() + self.bias.len()
+    }
+}
+
+/// Mirrors `torch.nn.LayerNorm(dim, eps)` over the last axis: `weight [dim]` (γ), `bias [dim]` (β).
+#[derive(Clone, Debug)]
+pub struct LayerNorm {
+    /// γ, `[dim]`.
+    pub weight: Array1<f32>,
+    /// β, `[dim]`.
+    pub bias: Array1<f32>,
+    /// Added to the population variance.
+    pub eps: f64,
+}
+
+impl LayerNorm {
+    /// Load `{prefix}.weight [dim]` and `{prefix}.bias [dim]`.
+    pub fn load(w: &Weights, dim: usize, eps: f64) -> Result<Self> {
+        Ok(Self { weight: w.get1("weight", dim)?, bias: w.get1("bias", dim)?, eps })
+    }
+    /// Normalise each row of `x [m, dim]` in place.
+    pub fn forward_inplace(&self, x: ArrayViewMut2<f32>) {
+        layer_norm_inplace(x, self.weight.view(), self.bias.view(), self.eps);
+    }
+    /// Number of parameters.
+    pub fn n_params(&self) -> usize {
+        self.weight.len() + self.bias.len()
+    }
+}
+
+/// Mirrors `torch.nn.Conv1d(in, out, k, dilation, padding)` (stride 1, groups 1):
+/// `weight [out, in, k]`, `bias [out]`; applied frame-major with [`conv1d`].
+#[derive(Clone, Debug)]
+pub struct Conv1d {
+    /// `[out, in, k]` (PyTorch layout).
+    pub weight: Array3<f32>,
+    /// `[out]`.
+    pub bias: Array1<f32>,
+    /// Spacing between taps.
+    pub dilation: usize,
+    /// Zero frames added on each side.
+    pub padding: usize,
+}
+
+impl Conv1d {
+    /// Load `{prefix}.weight [out, in, k]`, `{prefix}.bias [out]`.
+    pub fn load(w: &Weights, in_ch: usize, out_ch: usize, k: usize, dilation: usize, padding: usize) -> Result<Self> {
+        Ok(Self { weight: w.get3("weight", [out_ch, in_ch, k])?, bias: w.get1("bias", out_ch)?, dilation, padding })
+    }
+    /// `x [T, in] → [T', out]` (see [`conv1d`]).
+    pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
+        conv1d(x, self.weight.view(), Some(self.bias.view()), self.dilation, self.padding)
+    }
+    /// Number of parameters.
+    pub fn n_params(&self) -> usize {
+        self.weight.len() + self.bias.len()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,5 +259,61 @@ mod tests {
         let x = array![[1.0f32, 2.0, 3.0, 4.0]];
         let y = layer_norm(x.view(), Array1::ones(4).view(), Array1::zeros(4).view(), 1e-5);
         assert!(y.sum().abs() < 1e-5);
+    }
+}
+
+#[cfg(test)]
+mod conv_tests {
+    use super::*;
+    use ndarray::Array3;
+
+    /// The definition, loop by loop: the oracle for the im2col version.
+    fn conv1d_direct(x: &Array2<f32>, w: &Array3<f32>, b: &Array1<f32>, d: usize, p: usize) -> Array2<f32> {
+        let (t_in, c_in) = x.dim();
+        let (c_out, _, k) = w.dim();
+        let t_out = t_in + 2 * p - d * (k - 1);
+        let mut y = Array2::<f32>::zeros((t_out, c_out));
+        for t in 0..t_out {
+            for o in 0..c_out {
+                let mut acc = b[o] as f64;
+                for j in 0..k {
+                    let s = (t + j * d) as isize - p as isize;
+                    if s >= 0 && (s as usize) < t_in {
+                        for c in 0..c_in {
+                            acc += (w[[o, c, j]] * x[[s as usize, c]]) as f64;
+                        }
+                    }
+                }
+                y[[t, o]] = acc as f32;
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn conv1d_matches_direct_definition() {
+        let mut s = 1u32;
+        let mut r = || {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for &(t, ci, co, k, d) in &[(7, 3, 4, 5, 1), (9, 2, 3, 3, 3), (1, 4, 2, 3, 2), (5, 3, 2, 1, 1), (2, 2, 2, 5, 4)]
+        {
+            let x = Array2::from_shape_fn((t, ci), |_| r());
+            let w = Array3::from_shape_fn((co, ci, k), |_| r());
+            let b = Array1::from_shape_fn(co, |_| r());
+            let p = d * (k - 1) / 2;
+            let got = conv1d(x.view(), w.view(), Some(b.view()), d, p);
+            let want = conv1d_direct(&x, &w, &b, d, p);
+            assert_eq!(got.dim(), (t, co));
+            // abs 1e-6: f32 accumulation of <= 20 products of magnitude <= 0.25
+            crate::testing::assert_close(
+                "conv1d",
+                got.as_slice().expect("std"),
+                want.as_slice().expect("std"),
+                &[t, co],
+                crate::testing::Tolerance::abs(1e-6),
+            );
+        }
     }
 }

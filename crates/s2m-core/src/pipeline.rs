@@ -1,1 +1,273 @@
-//! TODO
+//! The application-facing pipeline: load a model file once, then turn audio into motion.
+//!
+//! ```text
+//! audio ─► 16 kHz mono ─► fbank ─► gcmvn ─► ECAPA ─► prosody e
+//! noise ─► Sampler (CPU here, GPU in s2m-gpu) with CFG ─► x0 ─► × motion_std + motion_mean
+//! ```
+//!
+//! The sampler is a parameter ([`crate::diffusion::Sampler`]), so this module is the same for
+//! every backend. Frame count: `N = samples_16k · fps / 16000` (integer division), which must
+//! lie in `1..=max_frames` of the model (longer audio needs windowed generation, a later feature).
+
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array1, Array2, Array3, Array4, Axis};
+
+use crate::audio::{self, Downmix, Waveform};
+use crate::config::ModelConfig;
+use crate::diffusion::respace::Spacing;
+use crate::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule};
+use crate::ecapa_tdnn::EcapaTdnn;
+use crate::error::{Error, Result};
+use crate::mdm::Mdm;
+use crate::weights::WeightsFile;
+
+/// A loaded model file: both networks, the normalisation statistics and the config.
+#[derive(Debug)]
+pub struct Model {
+    /// The file's `config` metadata, validated.
+    pub config: ModelConfig,
+    /// The expressivity encoder (`prosody_encoder.*`).
+    pub prosody_encoder: EcapaTdnn,
+    /// The MDM denoiser (`denoiser.*`).
+    pub denoiser: Mdm,
+    /// `gcmvn_mean`, `gcmvn_std`: encoder input normalisation `[80]`.
+    pub gcmvn_mean: Array1<f32>,
+    pub gcmvn_std: Array1<f32>,
+    /// `motion_mean`, `motion_std`: `motion = x0 · std + mean`, `[129]`.
+    pub motion_mean: Array1<f32>,
+    pub motion_std: Array1<f32>,
+    /// Where it was loaded from.
+    pub path: PathBuf,
+    /// Total number of parameters in the file.
+    pub n_params: usize,
+}
+
+impl Model {
+    /// Load and validate a model file (strict: every tensor must be used, shapes must match
+    /// the metadata).
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let file = WeightsFile::open(path)?;
+        let in_file = |e: Error| match e {
+            Error::Weights(m) => Error::Weights(format!("{}: {m}", path.display())),
+            Error::Config(m) => Error::Config(format!("{}: {m}", path.display())),
+            other => other,
+        };
+        let meta = file
+            .metadata()
+            .ok_or_else(|| Error::Config(format!("{}: no __metadata__ (not an s2m model file)", path.display())))?;
+        let config = ModelConfig::from_metadata(meta).map_err(in_file)?;
+        let root = file.root();
+        let prosody_encoder = EcapaTdnn::load(&root.pp("prosody_encoder"), &config.prosody_encoder).map_err(in_file)?;
+        let denoiser = Mdm::load(&root.pp("denoiser"), &config.denoiser).map_err(in_file)?;
+        let nmel = config.audio.fbank.num_mel_bins;
+        let dim = config.motion.dim;
+        let gcmvn_mean = root.get1("gcmvn_mean", nmel).map_err(in_file)?;
+        let gcmvn_std = root.get1("gcmvn_std", nmel).map_err(in_file)?;
+        let motion_mean = root.get1("motion_mean", dim).map_err(in_file)?;
+        let motion_std = root.get1("motion_std", dim).map_err(in_file)?;
+        let n_params = file.n_params();
+        file.finish().map_err(in_file)?;
+        Ok(Self {
+            config,
+            prosody_encoder,
+            denoiser,
+            gcmvn_mean,
+            gcmvn_std,
+            motion_mean,
+            motion_std,
+            path: path.to_owned(),
+            n_params,
+        })
+    }
+
+    /// Motion frames for `samples_16k` samples of 16 kHz audio: `samples · fps / 16000`.
+    pub fn frames_for(&self, samples_16k: usize) -> usize {
+        samples_16k * self.config.motion.fps as usize / audio::SAMPLE_RATE as usize
+    }
+
+    /// The prosody vector `[E]` of 16 kHz audio: fbank → gcmvn → ECAPA (L2-normalised).
+    pub fn prosody(&self, samples_16k: &[f32]) -> Result<Array1<f32>> {
+        let fbank = audio::fbank(samples_16k)?;
+        let normed = audio::gcmvn(&fbank, &self.gcmvn_mean, &self.gcmvn_std);
+        self.prosody_encoder.forward(normed.view())
+    }
+
+    /// Build the respaced schedule for these options (see [`GenerateOptions::steps`]).
+    pub fn schedule(&self, opts: &GenerateOptions) -> Result<SpacedSchedule> {
+        let t = self.config.diffusion.steps;
+        let spacing = match (opts.sampler, opts.steps) {
+            (SamplerKind::Ddpm, None) => Spacing::Sections(vec![t]),
+            (SamplerKind::Ddpm, Some(k)) => Spacing::Sections(vec![k]),
+            (SamplerKind::Ddim { .. }, k) => Spacing::Ddim(k.unwrap_or(DEFAULT_DDIM_STEPS)),
+        };
+        SpacedSchedule::new(t, &spacing)
+    }
+}
+
+/// DDIM step count when none is given.
+pub const DEFAULT_DDIM_STEPS: usize = 50;
+
+/// Where the audio comes from.
+#[derive(Clone, Debug)]
+pub enum AudioInput<'a> {
+    /// A WAV file on disk (decoded with hound; mono by [`GenerateOptions::downmix`]).
+    Path(&'a Path),
+    /// Mono f32 samples in [-1, 1] at any sample rate (resampled to 16 kHz).
+    Samples { samples: &'a [f32], sample_rate: u32 },
+}
+
+/// Options of one generation call. `Default` gives DDPM-1000, the model's guidance, seed 0,
+/// one sample.
+#[derive(Clone, Debug)]
+pub struct GenerateOptions {
+    /// DDPM (fixed small variance) or DDIM with η.
+    pub sampler: SamplerKind,
+    /// Kept diffusion steps K: DDPM respaces by one section of K (`None` = all T); DDIM uses
+    /// `"ddimK"` (`None` = 50), falling back to the section rule when no stride gives K.
+    pub steps: Option<usize>,
+    /// Classifier-free guidance scale (`None` = the model's default, 2.5); 1 skips the
+    /// unconditional pass.
+    pub guidance: Option<f32>,
+    /// Seed of the portable noise generator; sample b uses stream `seed + b`.
+    pub seed: u64,
+    /// Number of motion samples for the same audio.
+    pub num_samples: usize,
+    /// Injected noise: x_T `[B, N, 129]` and optionally every step's z `[B, K, N, 129]`.
+    /// Parts not given are drawn from `seed`.
+    pub noise_x_t: Option<Array3<f32>>,
+    pub noise_z: Option<Array4<f32>>,
+    /// Use this prosody vector `[E]` instead of running the encoder on the audio.
+    pub prosody: Option<Array1<f32>>,
+    /// How multi-channel audio becomes mono.
+    pub downmix: Downmix,
+}
+
+impl Default for GenerateOptions {
+    fn default() -> Self {
+        Self {
+            sampler: SamplerKind::Ddpm,
+            steps: None,
+            guidance: None,
+            seed: 0,
+            num_samples: 1,
+            noise_x_t: None,
+            noise_z: None,
+            prosody: None,
+            downmix: Downmix::Average,
+        }
+    }
+}
+
+/// Generated motion: `data[b, n, :]` is frame n of sample b, 129 axis-angle values (radians)
+/// in the layout of [`crate::config::MotionConfig`] (SMPL-X joints, body then hands).
+#[derive(Clone, Debug)]
+pub struct Motion {
+    /// `[num_samples, frames, 129]`, denormalised.
+    pub data: Array3<f32>,
+    /// Frames per second (30).
+    pub fps: u32,
+    /// SMPL-X joint index of each group of 3 values.
+    pub smplx_joints: Vec<usize>,
+    /// Joint names, parallel to `smplx_joints`.
+    pub joint_names: Vec<String>,
+    /// The prosody vector that conditioned it.
+    pub prosody: Array1<f32>,
+}
+
+impl Motion {
+    /// Sample b as `[frames, 129]`.
+    pub fn sample(&self, b: usize) -> Array2<f32> {
+        self.data.index_axis(Axis(0), b).to_owned()
+    }
+    /// Number of frames.
+    pub fn frames(&self) -> usize {
+        self.data.dim().1
+    }
+}
+
+/// Decode (if a path) and resample to 16 kHz mono.
+pub fn load_16k(input: &AudioInput<'_>, downmix: Downmix) -> Result<Vec<f32>> {
+    match input {
+        AudioInput::Path(p) => {
+            let w = audio::read_wav(p, downmix)?;
+            audio::resample_to_16k(&w)
+        }
+        AudioInput::Samples { samples, sample_rate } => {
+            let w = Waveform { samples: samples.to_vec(), sample_rate: *sample_rate };
+            audio::resample_to_16k(&w)
+        }
+    }
+}
+
+/// Run the whole pipeline with the given sampler backend.
+pub fn generate(model: &Model, input: &AudioInput<'_>, opts: &GenerateOptions, sampler: &mut dyn Sampler) -> Result<Motion> {
+    if opts.num_samples == 0 {
+        return Err(Error::InvalidArgument("num_samples must be at least 1".into()));
+    }
+    let wave = load_16k(input, opts.downmix)?;
+    let frames = model.frames_for(wave.len());
+    let max = model.config.motion.max_frames;
+    if frames == 0 {
+        return Err(Error::AudioContent(format!(
+            "audio too short: {} samples at 16 kHz give 0 motion frames at {} fps",
+            wave.len(),
+            model.config.motion.fps
+        )));
+    }
+    if frames > max {
+        return Err(Error::AudioContent(format!(
+            "audio too long: {:.2} s gives {frames} frames, this model generates at most {max} ({:.2} s); windowed generation of longer audio is not implemented yet",
+            wave.len() as f64 / audio::SAMPLE_RATE as f64,
+            max as f64 / model.config.motion.fps as f64
+        )));
+    }
+    let prosody = match &opts.prosody {
+        Some(e) => {
+            let want = model.config.denoiser.prosody_dim;
+            if e.len() != want {
+                return Err(Error::InvalidArgument(format!("prosody vector has {} values, the model wants {want}", e.len())));
+            }
+            if e.iter().any(|v| !v.is_finite()) {
+                return Err(Error::NonFinite("prosody vector".into()));
+            }
+            e.clone()
+        }
+        None => model.prosody(&wave)?,
+    };
+    let b = opts.num_samples;
+    let prosody_batch = prosody.broadcast((b, prosody.len())).expect("broadcast of a row").to_owned();
+    let schedule = model.schedule(opts)?;
+    let guidance = opts.guidance.unwrap_or(model.config.diffusion.guidance_scale);
+    let noise = Noise { seed: opts.seed, x_t: opts.noise_x_t.clone(), z: opts.noise_z.clone() };
+    let req = SampleRequest {
+        prosody: prosody_batch.view(),
+        frames,
+        schedule: &schedule,
+        kind: opts.sampler,
+        guidance,
+        noise: &noise,
+    };
+    let x0 = sampler.sample(&req)?;
+    let data = denormalise(&x0, &model.motion_mean, &model.motion_std);
+    if data.iter().any(|v| !v.is_finite()) {
+        return Err(Error::NonFinite("generated motion contains NaN or infinity".into()));
+    }
+    Ok(Motion {
+        data,
+        fps: model.config.motion.fps,
+        smplx_joints: model.config.motion.smplx_joints.clone(),
+        joint_names: model.config.motion.joint_names.clone(),
+        prosody,
+    })
+}
+
+/// `x0 · std + mean` along the last axis.
+pub fn denormalise(x0: &Array3<f32>, mean: &Array1<f32>, std: &Array1<f32>) -> Array3<f32> {
+    let mut out = x0.clone();
+    for mut row in out.lanes_mut(Axis(2)) {
+        ndarray::Zip::from(&mut row).and(std).and(mean).for_each(|v, &s, &m| *v = *v * s + m);
+    }
+    out
+}
