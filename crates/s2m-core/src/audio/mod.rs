@@ -29,8 +29,8 @@ use ndarray::{Array1, Array2};
 use crate::error::{Error, Result};
 
 pub use fbank::{
-    FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS,
-    PREEMPHASIS, TORCHAUDIO_MEL_LOG_ULPS, mel_banks, num_frames,
+    FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS, PREEMPHASIS,
+    TORCHAUDIO_MEL_LOG_ULPS, mel_banks, num_frames,
 };
 pub use resample::{LOWPASS_FILTER_WIDTH, MAX_KERNEL_COEFFS, ROLLOFF, Resampler, resample};
 pub use wav::{read_wav, read_wav_bytes, read_wav_from};
@@ -98,10 +98,7 @@ pub fn fbank_from_waveform(w: &Waveform) -> Result<Array2<f32>> {
         ));
     }
     if let Some(i) = w.samples.iter().position(|x| !x.is_finite()) {
-        return Err(Error::NonFinite(format!(
-            "audio sample {i} is {}",
-            w.samples[i]
-        )));
+        return Err(Error::NonFinite(format!("audio sample {i} is {}", w.samples[i])));
     }
     let x = resample_to_16k(w)?;
     fbank(&x)
@@ -120,10 +117,7 @@ fn check_fbank_input(x: &[f32]) -> Result<()> {
         )));
     }
     if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-        return Err(Error::NonFinite(format!(
-            "audio sample {i} (16 kHz) is {}",
-            x[i]
-        )));
+        return Err(Error::NonFinite(format!("audio sample {i} (16 kHz) is {}", x[i])));
     }
     Ok(())
 }
@@ -163,10 +157,7 @@ mod tests {
         let e = fbank(&[]).unwrap_err().to_string();
         assert!(e.contains("empty"), "{e}");
         let e = fbank(&[0.0; 399]).unwrap_err().to_string();
-        assert!(
-            e.contains("399 samples") && e.contains("at least 400"),
-            "{e}"
-        );
+        assert!(e.contains("399 samples") && e.contains("at least 400"), "{e}");
         assert_eq!(fbank(&[0.0; 400]).unwrap().dim(), (1, 80));
         let mut x = vec![0.0f32; 1000];
         x[7] = f32::NAN;
@@ -185,18 +176,12 @@ mod tests {
             samples: vec![0.1; 798],
             sample_rate: 32000,
         };
-        assert!(matches!(
-            fbank_from_waveform(&w),
-            Err(Error::AudioContent(_))
-        ));
+        assert!(matches!(fbank_from_waveform(&w), Err(Error::AudioContent(_))));
         let w = Waveform {
             samples: vec![],
             sample_rate: 16000,
         };
-        assert!(matches!(
-            fbank_from_waveform(&w),
-            Err(Error::AudioContent(_))
-        ));
+        assert!(matches!(fbank_from_waveform(&w), Err(Error::AudioContent(_))));
         let w = Waveform {
             samples: vec![f32::INFINITY; 800],
             sample_rate: 16000,

@@ -1,0 +1,393 @@
+//! WAV decoding with `hound`: integer PCM of 8 (unsigned), 16, 24 and 32 bits and 32-bit
+//! float, any channel count, to a mono [`Waveform`] in `[-1, 1]`.
+//!
+//! Scaling: signed integers `v / 2^(bits-1)` (so full scale is `[-1, 1 - 2^(1-bits)]`),
+//! 8-bit unsigned `(u - 128) / 128`, float as stored. `bits` is the file's valid bits per sample
+//! (24-bit samples in 4-byte containers scale by 2^23). Each value is rounded once to f32.
+//!
+//! Rejected with a one-line error naming the file: not a RIFF/WAVE file, truncated header or
+//! data ("header says N samples, file holds M" — partial data is never used silently),
+//! unsupported encodings (A-law, µ-law, ADPCM, 64-bit float, integer PCM wider than 32 bits),
+//! sample rate 0, no samples, and NaN/infinite float samples.
+
+use std::io::Read;
+use std::path::Path;
+
+use hound::{SampleFormat, WavReader};
+
+use super::{Downmix, Waveform};
+use crate::error::{Error, Result};
+
+/// Largest up-front reservation (in samples) made from the header's claimed length, so that
+/// a lying header cannot make us allocate gigabytes before the data is actually read.
+const MAX_RESERVE: usize = 1 << 22;
+
+/// Decode a WAV file into mono `[-1, 1]` (see the module docs).
+pub fn read_wav(path: &Path, downmix: Downmix) -> Result<Waveform> {
+    let file = std::fs::File::open(path).map_err(|source| Error::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    read_wav_from(std::io::BufReader::new(file), path, downmix)
+}
+
+/// Decode a WAV file held in memory; errors name it `<memory>`.
+pub fn read_wav_bytes(bytes: &[u8], downmix: Downmix) -> Result<Waveform> {
+    read_wav_from(bytes, Path::new("<memory>"), downmix)
+}
+
+/// Decode a WAV stream; `name` is used in error messages.
+pub fn read_wav_from<R: Read>(reader: R, name: &Path, downmix: Downmix) -> Result<Waveform> {
+    let err = |msg: String| Error::Audio {
+        path: name.to_owned(),
+        msg,
+    };
+    let mut reader = WavReader::new(reader).map_err(|e| err(header_error(&e)))?;
+    let spec = reader.spec();
+    if spec.sample_rate == 0 {
+        return Err(err("sample rate is 0 Hz in the fmt chunk".into()));
+    }
+    let channels = usize::from(spec.channels);
+    let bits = spec.bits_per_sample;
+    let claimed = reader.len() as usize;
+    let samples = match spec.sample_format {
+        SampleFormat::Float => {
+            if bits != 32 {
+                return Err(err(format!(
+                    "unsupported encoding: {bits}-bit float (only 32-bit float and 8/16/24/32-bit integer PCM)"
+                )));
+            }
+            let mut out = Vec::with_capacity(claimed.min(MAX_RESERVE));
+            for (i, s) in reader.samples::<f32>().enumerate() {
+                let v = s.map_err(|e| err(data_error(&e, claimed, i)))?;
+                if !v.is_finite() {
+                    return Err(Error::AudioContent(format!(
+                        "{}: sample {i} (channel {}) is {v}; audio must be finite",
+                        name.display(),
+                        i % channels
+                    )));
+                }
+                out.push(v);
+            }
+            out
+        }
+        SampleFormat::Int => {
+            if !(8..=32).contains(&bits) {
+                return Err(err(format!(
+                    "unsupported encoding: {bits}-bit integer PCM (only 8/16/24/32-bit integer and 32-bit float)"
+                )));
+            }
+            // hound returns 8-bit (unsigned) samples already re-centred: u - 128.
+            let scale = 1.0 / f64::from(1u32 << (bits - 1));
+            let mut out = Vec::with_capacity(claimed.min(MAX_RESERVE));
+            for (i, s) in reader.samples::<i32>().enumerate() {
+                let v = s.map_err(|e| err(data_error(&e, claimed, i)))?;
+                out.push((f64::from(v) * scale) as f32);
+            }
+            out
+        }
+    };
+    if samples.len() != claimed {
+        // hound stops at the header's count; fewer means the reader ended early.
+        return Err(err(format!(
+            "truncated: header says {claimed} samples, file holds {}",
+            samples.len()
+        )));
+    }
+    if samples.is_empty() {
+        return Err(Error::AudioContent(format!(
+            "{}: WAV file has no samples (data chunk is empty)",
+            name.display()
+        )));
+    }
+    let samples = to_mono(samples, channels, downmix);
+    Ok(Waveform {
+        samples,
+        sample_rate: spec.sample_rate,
+    })
+}
+
+/// Interleaved `[frames, channels]` to mono.
+fn to_mono(interleaved: Vec<f32>, channels: usize, downmix: Downmix) -> Vec<f32> {
+    if channels <= 1 {
+        return interleaved;
+    }
+    let frames = interleaved.chunks_exact(channels);
+    match downmix {
+        Downmix::Channel0 => frames.map(|f| f[0]).collect(),
+        Downmix::Average => {
+            let inv = 1.0 / channels as f64;
+            frames
+                .map(|f| (f.iter().map(|&v| f64::from(v)).sum::<f64>() * inv) as f32)
+                .collect()
+        }
+    }
+}
+
+/// hound reports a short read as `UnexpectedEof` or as `Other("Failed to read enough bytes.")`.
+fn is_short_read(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::UnexpectedEof || e.to_string().contains("Failed to read enough bytes")
+}
+
+fn header_error(e: &hound::Error) -> String {
+    match e {
+        hound::Error::IoError(io) if is_short_read(io) => {
+            "not a WAV file or truncated header (ended before the data chunk)".into()
+        }
+        hound::Error::IoError(io) => format!("read error: {io}"),
+        hound::Error::FormatError("bits per sample is not 32") => {
+            "unsupported encoding: float samples that are not 32-bit (e.g. 64-bit float); only 32-bit float and 8/16/24/32-bit integer PCM are supported".into()
+        }
+        hound::Error::FormatError(m) => format!("not a valid WAV file: {m}"),
+        hound::Error::Unsupported => {
+            "unsupported encoding (e.g. A-law, µ-law, ADPCM); only integer PCM and 32-bit float WAV are supported"
+                .into()
+        }
+        hound::Error::TooWide => "unsupported encoding: samples wider than 32 bits".into(),
+        hound::Error::InvalidSampleFormat => "unsupported sample format".into(),
+        hound::Error::UnfinishedSample => "truncated header".into(),
+    }
+}
+
+fn data_error(e: &hound::Error, claimed: usize, read: usize) -> String {
+    match e {
+        hound::Error::IoError(io) if is_short_read(io) => {
+            format!("truncated: header says {claimed} samples, file holds {read}")
+        }
+        hound::Error::IoError(io) => format!("read error after {read} of {claimed} samples: {io}"),
+        hound::Error::TooWide => "unsupported encoding: samples wider than 32 bits".into(),
+        hound::Error::InvalidSampleFormat | hound::Error::Unsupported => {
+            "unsupported sample format (only 8/16/24/32-bit integer PCM and 32-bit float)".into()
+        }
+        other => format!("corrupt data after {read} of {claimed} samples: {other}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hound::{WavSpec, WavWriter};
+    use std::path::PathBuf;
+
+    fn spec(channels: u16, bits: u16, fmt: SampleFormat) -> WavSpec {
+        WavSpec {
+            channels,
+            sample_rate: 22050,
+            bits_per_sample: bits,
+            sample_format: fmt,
+        }
+    }
+
+    fn write_int(dir: &Path, name: &str, spec: WavSpec, vals: &[i32]) -> PathBuf {
+        let p = dir.join(name);
+        let mut w = WavWriter::create(&p, spec).unwrap();
+        for &v in vals {
+            match spec.bits_per_sample {
+                8 => w.write_sample(v as i8).unwrap(),
+                16 => w.write_sample(v as i16).unwrap(),
+                _ => w.write_sample(v).unwrap(),
+            }
+        }
+        w.finalize().unwrap();
+        p
+    }
+
+    #[test]
+    fn every_bit_depth() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases: [(u16, Vec<i32>, Vec<f32>); 4] = [
+            (8, vec![-128, 0, 64, 127], vec![-1.0, 0.0, 0.5, 127.0 / 128.0]),
+            (
+                16,
+                vec![-32768, 0, 16384, 32767],
+                vec![-1.0, 0.0, 0.5, 32767.0 / 32768.0],
+            ),
+            (
+                24,
+                vec![-8388608, 0, -4194304, 8388607],
+                vec![-1.0, 0.0, -0.5, (8388607.0f64 / 8388608.0) as f32],
+            ),
+            (
+                32,
+                vec![i32::MIN, 0, 1 << 30, i32::MAX],
+                vec![-1.0, 0.0, 0.5, (i32::MAX as f64 / 2147483648.0) as f32],
+            ),
+        ];
+        for (bits, vals, want) in cases {
+            let p = write_int(
+                dir.path(),
+                &format!("i{bits}.wav"),
+                spec(1, bits, SampleFormat::Int),
+                &vals,
+            );
+            let w = read_wav(&p, Downmix::Average).unwrap();
+            assert_eq!(w.sample_rate, 22050);
+            assert_eq!(w.samples, want, "{bits}-bit");
+        }
+        let p = dir.path().join("f32.wav");
+        let mut wr = WavWriter::create(&p, spec(1, 32, SampleFormat::Float)).unwrap();
+        for v in [-1.0f32, 0.25, 0.999, 1.5] {
+            wr.write_sample(v).unwrap();
+        }
+        wr.finalize().unwrap();
+        assert_eq!(
+            read_wav(&p, Downmix::Average).unwrap().samples,
+            vec![-1.0, 0.25, 0.999, 1.5]
+        );
+    }
+
+    #[test]
+    fn stereo_average_and_channel0() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write_int(
+            dir.path(),
+            "st.wav",
+            spec(2, 16, SampleFormat::Int),
+            &[16384, -16384, 8192, 8192, 0, 32767],
+        );
+        let avg = read_wav(&p, Downmix::Average).unwrap();
+        assert_eq!(avg.samples, vec![0.0, 0.25, (32767.0f64 / 65536.0) as f32]);
+        let ch0 = read_wav(&p, Downmix::Channel0).unwrap();
+        assert_eq!(ch0.samples, vec![0.5, 0.25, 0.0]);
+        // Three channels.
+        let p = write_int(dir.path(), "c3.wav", spec(3, 16, SampleFormat::Int), &[3, 6, 9]);
+        let w = read_wav(&p, Downmix::Average).unwrap();
+        assert_eq!(w.samples, vec![(6.0f64 / 32768.0) as f32]);
+    }
+
+    fn wav_bytes(spec: WavSpec, n: usize) -> Vec<u8> {
+        let mut cur = std::io::Cursor::new(Vec::new());
+        let mut w = WavWriter::new(&mut cur, spec).unwrap();
+        for i in 0..n {
+            w.write_sample((i as i16).wrapping_mul(37)).unwrap();
+        }
+        w.finalize().unwrap();
+        cur.into_inner()
+    }
+
+    #[test]
+    fn truncated_file() {
+        let bytes = wav_bytes(spec(1, 16, SampleFormat::Int), 100);
+        // Cut the data chunk in half (header says 100 samples).
+        let cut = &bytes[..bytes.len() - 100];
+        let e = read_wav_bytes(cut, Downmix::Average).unwrap_err().to_string();
+        assert!(e.contains("truncated: header says 100 samples, file holds 50"), "{e}");
+        // Cut mid-sample.
+        let cut = &bytes[..bytes.len() - 1];
+        let e = read_wav_bytes(cut, Downmix::Average).unwrap_err().to_string();
+        assert!(e.contains("truncated: header says 100 samples, file holds 99"), "{e}");
+        // Cut inside the header.
+        for n in [0, 3, 11, 20, 40] {
+            let e = read_wav_bytes(&bytes[..n], Downmix::Average).unwrap_err();
+            assert!(matches!(e, Error::Audio { .. }), "{n}: {e}");
+        }
+    }
+
+    #[test]
+    fn text_file_named_wav() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("notes.wav");
+        std::fs::write(&p, "this is not audio, just some text\n").unwrap();
+        let e = read_wav(&p, Downmix::Average).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            matches!(e, Error::Audio { .. }) && msg.contains("notes.wav") && msg.contains("not a valid WAV"),
+            "{msg}"
+        );
+        let e = read_wav(&dir.path().join("missing.wav"), Downmix::Average).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }), "{e}");
+    }
+
+    #[test]
+    fn zero_length_data() {
+        let bytes = wav_bytes(spec(2, 16, SampleFormat::Int), 0);
+        let e = read_wav_bytes(&bytes, Downmix::Average).unwrap_err();
+        assert!(
+            matches!(e, Error::AudioContent(_)) && e.to_string().contains("no samples"),
+            "{e}"
+        );
+    }
+
+    /// Patch the 16-byte fmt chunk of a hound-written file (it starts at byte 12).
+    fn patch_fmt(bytes: &mut [u8], tag: u16, rate: u32, bits: u16) {
+        let align = u16::from_le_bytes([bytes[32], bytes[33]]);
+        bytes[20..22].copy_from_slice(&tag.to_le_bytes());
+        bytes[24..28].copy_from_slice(&rate.to_le_bytes());
+        bytes[28..32].copy_from_slice(&(rate * u32::from(align)).to_le_bytes());
+        bytes[34..36].copy_from_slice(&bits.to_le_bytes());
+    }
+
+    #[test]
+    fn unsupported_and_bad_headers() {
+        let base = wav_bytes(spec(1, 16, SampleFormat::Int), 8);
+        assert_eq!(&base[12..16], b"fmt ");
+        // A-law (tag 6).
+        let mut b = base.clone();
+        patch_fmt(&mut b, 6, 8000, 16);
+        let e = read_wav_bytes(&b, Downmix::Average).unwrap_err().to_string();
+        assert!(e.contains("unsupported encoding"), "{e}");
+        // Sample rate 0.
+        let mut b = base.clone();
+        patch_fmt(&mut b, 1, 0, 16);
+        let e = read_wav_bytes(&b, Downmix::Average).unwrap_err().to_string();
+        assert!(e.contains("sample rate is 0"), "{e}");
+        // 64-bit float: 4 samples of 8 bytes.
+        let mut b = base.clone();
+        b[32..34].copy_from_slice(&8u16.to_le_bytes());
+        patch_fmt(&mut b, 3, 8000, 64);
+        let e = read_wav_bytes(&b, Downmix::Average).unwrap_err().to_string();
+        assert!(e.contains("unsupported encoding") && e.contains("64-bit float"), "{e}");
+        // An absurd data length in the header (4 GB) on a short file.
+        let mut b = base.clone();
+        let n = b.len();
+        b[40..44].copy_from_slice(&0xFFFF_FFFEu32.to_le_bytes());
+        let e = read_wav_bytes(&b[..n], Downmix::Average).unwrap_err().to_string();
+        assert!(
+            e.contains("truncated: header says 2147483647 samples, file holds 8"),
+            "{e}"
+        );
+        // An absurd fmt chunk length.
+        let mut b = base.clone();
+        b[16..20].copy_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+        assert!(read_wav_bytes(&b, Downmix::Average).is_err());
+        // An absurd unknown chunk before data.
+        let mut b = base[..36].to_vec();
+        b.extend_from_slice(b"LIST");
+        b.extend_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+        b.extend_from_slice(&base[36..]);
+        assert!(read_wav_bytes(&b, Downmix::Average).is_err());
+    }
+
+    #[test]
+    fn non_finite_float() {
+        let mut cur = std::io::Cursor::new(Vec::new());
+        let mut w = WavWriter::new(&mut cur, spec(1, 32, SampleFormat::Float)).unwrap();
+        for v in [0.0f32, f32::NAN, 0.5] {
+            w.write_sample(v).unwrap();
+        }
+        w.finalize().unwrap();
+        let e = read_wav_bytes(&cur.into_inner(), Downmix::Average).unwrap_err();
+        assert!(
+            matches!(e, Error::AudioContent(_)) && e.to_string().contains("sample 1"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn corrupted_bytes_never_panic() {
+        // Deterministic pseudo-random corruption of a valid file: every outcome must be Ok or Err.
+        let base = wav_bytes(spec(2, 16, SampleFormat::Int), 64);
+        let mut state = 0x1234_5678_9abc_def0u64;
+        for _ in 0..2000 {
+            let mut b = base.clone();
+            for _ in 0..4 {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let pos = (state >> 33) as usize % 48;
+                b[pos] = (state >> 20) as u8;
+            }
+            let _ = read_wav_bytes(&b, Downmix::Average);
+        }
+    }
+}

@@ -1,0 +1,7 @@
+//! Golden tests: the CPU path against PyTorch fixtures in `tests/fixtures` (one test binary).
+//!
+//! `tests/golden.rs` + `tests/golden/mod.rs` would be ambiguous for `mod golden;` (E0761),
+//! hence the explicit path.
+
+#[path = "golden/mod.rs"]
+mod golden;

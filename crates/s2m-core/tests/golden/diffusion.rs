@@ -1,0 +1,247 @@
+//! Diffusion golden tests: schedule arrays, the portable noise generator and full guided
+//! samples of the tiny model against `tests/fixtures/{schedule,samples}.safetensors`.
+
+use ndarray::{Array2, Array3, Array4, Axis};
+use s2m_core::config::ModelConfig;
+use s2m_core::diffusion::{
+    CpuSampler, Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, Spacing,
+};
+use s2m_core::mdm::Mdm;
+use s2m_core::noise;
+use s2m_core::testing::{assert_rel_l2, diff, fixtures_dir};
+use s2m_core::weights::WeightsFile;
+
+fn fixture(name: &str) -> WeightsFile {
+    let path = fixtures_dir().join(name);
+    WeightsFile::open(&path).unwrap_or_else(|e| panic!("fixture {}: {e}", path.display()))
+}
+
+fn f64s(f: &WeightsFile, key: &str) -> Vec<f64> {
+    f.root()
+        .get_f64(key)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .iter()
+        .copied()
+        .collect()
+}
+
+fn f32s(f: &WeightsFile, key: &str) -> (Vec<usize>, Vec<f32>) {
+    let a = f.root().get_any(key).unwrap_or_else(|e| panic!("{e}"));
+    (a.shape().to_vec(), a.iter().copied().collect())
+}
+
+fn i64s(f: &WeightsFile, key: &str) -> Vec<i64> {
+    f.root()
+        .get_i64(key)
+        .unwrap_or_else(|e| panic!("{e}"))
+        .iter()
+        .copied()
+        .collect()
+}
+
+/// Max relative error `|a - e| / |e|` (0 where both are equal, incl. both infinite) and its index.
+fn max_rel(actual: &[f64], expected: &[f64]) -> (f64, usize) {
+    assert_eq!(actual.len(), expected.len());
+    let mut worst = (0.0f64, 0usize);
+    for (i, (&a, &e)) in actual.iter().zip(expected).enumerate() {
+        let r = if a == e { 0.0 } else { ((a - e) / e).abs() };
+        let r = if r.is_nan() { f64::INFINITY } else { r };
+        if r > worst.0 {
+            worst = (r, i);
+        }
+    }
+    worst
+}
+
+#[test]
+fn schedule_arrays_match_reference() {
+    let f = fixture("schedule.safetensors");
+    let mut overall = 0.0f64;
+    for (name, spacing) in [
+        ("t1000", Spacing::full(1000)),
+        ("ddim10", Spacing::Ddim(10)),
+        ("ddim50", Spacing::Ddim(50)),
+        ("sec25", Spacing::Sections(vec![25])),
+        ("sec10_15", Spacing::Sections(vec![10, 15])),
+    ] {
+        let s = SpacedSchedule::new(1000, &spacing).unwrap();
+        let ts: Vec<i64> = s.timesteps.iter().map(|&t| t as i64).collect();
+        assert_eq!(
+            ts,
+            i64s(&f, &format!("{name}.timesteps")),
+            "{name}.timesteps"
+        );
+        let a = &s.arrays;
+        for (key, ours) in [
+            ("betas", &a.betas),
+            ("alphas_cumprod", &a.alphas_cumprod),
+            ("alphas_cumprod_prev", &a.alphas_cumprod_prev),
+            ("posterior_variance", &a.posterior_variance),
+            (
+                "posterior_log_variance_clipped",
+                &a.posterior_log_variance_clipped,
+            ),
+            ("posterior_mean_coef1", &a.posterior_mean_coef1),
+            ("posterior_mean_coef2", &a.posterior_mean_coef2),
+            ("sqrt_recip_alphas_cumprod", &a.sqrt_recip_alphas_cumprod),
+            (
+                "sqrt_recipm1_alphas_cumprod",
+                &a.sqrt_recipm1_alphas_cumprod,
+            ),
+        ] {
+            let want = f64s(&f, &format!("{name}.{key}"));
+            let (r, i) = max_rel(ours, &want);
+            // metric: max element-wise relative error, float64; bar 1e-12 (same formulas, same order)
+            assert!(
+                r <= 1e-12,
+                "{name}.{key}: max rel {r:e} at [{i}]: ours {} reference {}",
+                ours[i],
+                want[i]
+            );
+            overall = overall.max(r);
+        }
+    }
+    eprintln!("schedule arrays: max rel error vs reference {overall:e}");
+}
+
+#[test]
+fn noise_head_matches_reference() {
+    let f = fixture("samples.safetensors");
+    let seed = i64s(&f, "noise.seed")[0] as u64;
+    let (_, want) = f32s(&f, "noise.head");
+    let mut ours = vec![0f32; want.len()];
+    noise::fill_normals(seed, 0, &mut ours);
+    let max_ulp = ours
+        .iter()
+        .zip(&want)
+        .map(|(a, e)| (a.to_bits() as i64 - e.to_bits() as i64).unsigned_abs())
+        .max();
+    // metric: bit distance (ulp) of each f32; bar 0 — bit-exact (measured: 0 ulp on all 64)
+    assert_eq!(
+        max_ulp,
+        Some(0),
+        "noise.head: ours {:?}\nreference {:?}",
+        &ours[..8],
+        &want[..8]
+    );
+    for (g, &w) in want.iter().enumerate() {
+        assert_eq!(
+            noise::normal(seed, g as u64).to_bits(),
+            w.to_bits(),
+            "normal({seed}, {g})"
+        );
+    }
+}
+
+/// The tiny model's denoiser and config.
+fn tiny() -> (Mdm, ModelConfig) {
+    let file = fixture("model_tiny.safetensors");
+    let cfg = ModelConfig::from_weights(&file).unwrap_or_else(|e| panic!("{e}"));
+    let mdm =
+        Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap_or_else(|e| panic!("{e}"));
+    (mdm, cfg)
+}
+
+/// Run one fixture sample and compare its x0 (and motion) with the reference.
+fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
+    let (mdm, cfg) = tiny();
+    let model = fixture("model_tiny.safetensors");
+    let f = fixture("samples.safetensors");
+    let (shape, want_x0) = f32s(&f, &format!("{run}.x0"));
+    let (frames, dim) = (shape[0], shape[1]);
+    let (_, prosody) = f32s(&f, &format!("{run}.prosody"));
+    let prosody = Array2::from_shape_vec((1, prosody.len()), prosody).unwrap();
+    let schedule = SpacedSchedule::new(cfg.diffusion.steps, &spacing).unwrap();
+    let noise = if injected {
+        let (nshape, v) = f32s(&f, &format!("{run}.noise"));
+        assert_eq!(
+            nshape,
+            [schedule.len() + 1, frames, dim],
+            "{run}.noise shape"
+        );
+        let all = Array3::from_shape_vec((schedule.len() + 1, frames, dim), v).unwrap();
+        let x_t = all.index_axis(Axis(0), 0).to_owned().insert_axis(Axis(0));
+        let z: Array4<f32> = all
+            .slice(ndarray::s![1.., .., ..])
+            .to_owned()
+            .insert_axis(Axis(0));
+        Noise {
+            seed: 0,
+            x_t: Some(x_t),
+            z: Some(z),
+        }
+    } else {
+        Noise::from_seed(i64s(&f, &format!("{run}.seed"))[0] as u64)
+    };
+    let req = SampleRequest {
+        prosody: prosody.view(),
+        frames,
+        schedule: &schedule,
+        kind,
+        guidance: cfg.diffusion.guidance_scale,
+        noise: &noise,
+    };
+    let x0 = CpuSampler::new(&mdm)
+        .sample(&req)
+        .unwrap_or_else(|e| panic!("{run}: {e}"));
+    let ours: Vec<f32> = x0.iter().copied().collect();
+    let d = diff(&ours, &want_x0);
+    eprintln!(
+        "{run}: x0 rel L2 {:e}, max abs {:e} (flat {})",
+        d.rel_l2, d.max_abs, d.worst_index
+    );
+    // metric: rel L2 of the normalised sample vs PyTorch; bar 1e-4 (SPEC §9, measured 3.2e-6 there)
+    assert_rel_l2(&format!("{run}.x0"), &ours, &want_x0, &shape, 1e-4);
+
+    let mean = model.root().get1("motion_mean", dim).unwrap();
+    let std = model.root().get1("motion_std", dim).unwrap();
+    let motion: Vec<f32> = x0
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| v * std[i % dim] + mean[i % dim])
+        .collect();
+    let (_, want_motion) = f32s(&f, &format!("{run}.motion"));
+    // metric: rel L2 of x0·std + mean vs PyTorch; bar 1e-4 (SPEC §9)
+    assert_rel_l2(
+        &format!("{run}.motion"),
+        &motion,
+        &want_motion,
+        &shape,
+        1e-4,
+    );
+}
+
+#[test]
+fn sample_ddpm1000() {
+    check_run("ddpm1000", Spacing::full(1000), SamplerKind::Ddpm, false);
+}
+
+#[test]
+fn sample_ddim50_eta0() {
+    check_run(
+        "ddim50_eta0",
+        Spacing::Ddim(50),
+        SamplerKind::Ddim { eta: 0.0 },
+        false,
+    );
+}
+
+#[test]
+fn sample_ddim50_eta05() {
+    check_run(
+        "ddim50_eta0.5",
+        Spacing::Ddim(50),
+        SamplerKind::Ddim { eta: 0.5 },
+        false,
+    );
+}
+
+#[test]
+fn sample_ddim10_injected() {
+    check_run(
+        "ddim10_injected",
+        Spacing::Ddim(10),
+        SamplerKind::Ddim { eta: 0.0 },
+        true,
+    );
+}

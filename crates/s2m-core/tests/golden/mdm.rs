@@ -1,0 +1,116 @@
+//! MDM denoiser vs the PyTorch reference (`tests/fixtures/denoiser.safetensors`, tiny model).
+//!
+//! Bars (SPEC §9 / §3): cond, null and CFG x0 (and every intermediate) rel L2 ≤ 1e-5; the pe
+//! table within abs 5e-5 (PyTorch's f32 `exp` is 1 ulp off for some `div` values).
+
+use ndarray::{Array1, Array2, Array3, Axis, Ix1, Ix2, stack};
+use s2m_core::config::ModelConfig;
+use s2m_core::mdm::Mdm;
+use s2m_core::testing::{Tolerance, assert_close, assert_rel_l2, diff, fixtures_dir};
+use s2m_core::weights::WeightsFile;
+
+/// SPEC §9: denoiser forward (cond, null, CFG) vs original MDM float32, rel L2.
+const REL: f64 = 1e-5;
+
+struct Fx {
+    file: WeightsFile,
+}
+
+impl Fx {
+    fn a1(&self, k: &str) -> Array1<f32> {
+        self.file.root().get_any(k).expect(k).into_dimensionality::<Ix1>().expect("1-D")
+    }
+    fn a2(&self, k: &str) -> Array2<f32> {
+        self.file.root().get_any(k).expect(k).into_dimensionality::<Ix2>().expect("2-D")
+    }
+}
+
+fn setup() -> (Mdm, Fx) {
+    let model = WeightsFile::open(fixtures_dir().join("model_tiny.safetensors")).expect("model_tiny fixture");
+    let cfg = ModelConfig::from_weights(&model).expect("config");
+    let mdm = Mdm::load(&model.root().pp("denoiser"), &cfg.denoiser).expect("load denoiser");
+    let fx = Fx { file: WeightsFile::open(fixtures_dir().join("denoiser.safetensors")).expect("denoiser fixture") };
+    (mdm, fx)
+}
+
+fn rel(name: &str, actual: &[f32], expected: &[f32], shape: &[usize]) {
+    let d = diff(actual, expected);
+    eprintln!("mdm {name}: rel L2 {:.3e}, max abs {:.3e}", d.rel_l2, d.max_abs);
+    // rel L2 <= 1e-5 (SPEC §9, denoiser forward vs original MDM float32)
+    assert_rel_l2(name, actual, expected, shape, REL);
+}
+
+fn sl<D: ndarray::Dimension>(a: &ndarray::Array<f32, D>) -> &[f32] {
+    a.as_slice().expect("standard layout")
+}
+
+#[test]
+fn pe_table_matches_pytorch() {
+    let (mdm, fx) = setup();
+    let pe = fx.a2("pe");
+    let ours = mdm.pe.slice(ndarray::s![0..pe.nrows(), ..]).to_owned();
+    let d = diff(sl(&ours), sl(&pe));
+    eprintln!("mdm pe: max abs {:.3e}", d.max_abs);
+    // abs 5e-5: SPEC §3 (torch's f32 exp is 1 ulp off for 1-2 div values; p amplifies it)
+    assert_close("pe", sl(&ours), sl(&pe), pe.shape(), Tolerance::abs(5e-5));
+}
+
+#[test]
+fn denoiser_cond_null_and_cfg_match_pytorch() {
+    let (mdm, fx) = setup();
+    let x_t = fx.a2("x_t");
+    let t = fx.file.root().get_i64("t").expect("t")[[0]] as usize;
+    let prosody = fx.a1("prosody");
+    let null = Array1::<f32>::zeros(prosody.len());
+    let (n, d) = (x_t.nrows(), mdm.cfg.latent_dim);
+
+    for (name, e) in [("cond", &prosody), ("null", &null)] {
+        let tr = mdm.forward_traced(x_t.view(), t, e.view()).expect("forward");
+        rel("time_emb", sl(&tr.time_emb), sl(&fx.a1("time_emb")), &[d]);
+        rel(&format!("{name}.token"), sl(&tr.token), sl(&fx.a1(&format!("{name}.token"))), &[d]);
+        rel(&format!("{name}.input"), sl(&tr.input), sl(&fx.a2(&format!("{name}.input"))), &[n + 1, d]);
+        assert_eq!(tr.layers.len(), mdm.cfg.num_layers);
+        for (i, l) in tr.layers.iter().enumerate() {
+            let k = format!("{name}.layers.{i}");
+            rel(&k, sl(l), sl(&fx.a2(&k)), &[n + 1, d]);
+        }
+        rel(&format!("{name}.x0"), sl(&tr.x0), sl(&fx.a2(&format!("{name}.x0"))), &[n, 129]);
+    }
+    // The null token is exactly embed_prosody.bias + time embedding (SPEC §8.2).
+    let tr = mdm.forward_traced(x_t.view(), t, null.view()).expect("forward");
+    assert_eq!(tr.token, &mdm.embed_prosody.bias + &tr.time_emb);
+
+    // Batched cond + uncond in one call (as the CFG sampler does), then CFG 2.5.
+    let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
+    let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
+    let out = mdm.forward(xb.view(), t, pb.view()).expect("batched forward");
+    let (cond, uncond) = (out.index_axis(Axis(0), 0).to_owned(), out.index_axis(Axis(0), 1).to_owned());
+    rel("batched cond.x0", sl(&cond), sl(&fx.a2("cond.x0")), &[n, 129]);
+    rel("batched null.x0", sl(&uncond), sl(&fx.a2("null.x0")), &[n, 129]);
+    let s = 2.5f32;
+    let cfg = &uncond + &((&cond - &uncond) * s);
+    rel("cfg.x0", sl(&cfg), sl(&fx.a2("cfg.x0")), &[n, 129]);
+}
+
+#[test]
+fn denoiser_rejects_bad_inputs() {
+    let (mdm, fx) = setup();
+    let x = fx.a2("x_t").insert_axis(Axis(0));
+    let p = fx.a1("prosody").insert_axis(Axis(0));
+    let err = mdm.forward(x.view(), 5000, p.view()).expect_err("t").to_string();
+    assert!(err.contains("timestep 5000"), "{err}");
+    let err = mdm.forward(Array3::<f32>::zeros((1, 0, 129)).view(), 3, p.view()).expect_err("N = 0").to_string();
+    assert!(err.contains("0 frames"), "{err}");
+    let err = mdm.forward(Array3::<f32>::zeros((1, 5000, 129)).view(), 3, p.view()).expect_err("N").to_string();
+    assert!(err.contains("5000 frames"), "{err}");
+    let err = mdm.forward(x.view(), 3, Array2::<f32>::zeros((2, 16)).view()).expect_err("B").to_string();
+    assert!(err.contains("prosody has shape [2, 16]"), "{err}");
+    let mut bad = x.clone();
+    bad[[0, 4, 100]] = f32::INFINITY;
+    let err = mdm.forward(bad.view(), 3, p.view()).expect_err("inf").to_string();
+    assert!(err.contains("non-finite") && err.contains("x_t[0, 4, 100]"), "{err}");
+    let mut badp = p.clone();
+    badp[[0, 2]] = f32::NAN;
+    let err = mdm.forward(x.view(), 3, badp.view()).expect_err("nan").to_string();
+    assert!(err.contains("prosody[0, 2]"), "{err}");
+}

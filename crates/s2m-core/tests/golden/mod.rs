@@ -1,0 +1,7 @@
+//! Golden test modules, one per component.
+
+mod audio;
+mod diffusion;
+mod ecapa;
+mod mdm;
+mod weights;
