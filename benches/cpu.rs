@@ -30,10 +30,17 @@ impl Rng {
     }
     fn linear(&mut self, i: usize, o: usize) -> Linear {
         let s = (1.0 / i as f32).sqrt();
-        Linear { weight: Array2::from_shape_fn((o, i), |_| self.next() * s), bias: self.vec1(o, s) }
+        Linear {
+            weight: Array2::from_shape_fn((o, i), |_| self.next() * s),
+            bias: self.vec1(o, s),
+        }
     }
     fn norm(&mut self, n: usize, eps: f64) -> LayerNorm {
-        LayerNorm { weight: self.vec1(n, 0.1) + 1.0, bias: self.vec1(n, 0.1), eps }
+        LayerNorm {
+            weight: self.vec1(n, 0.1) + 1.0,
+            bias: self.vec1(n, 0.1),
+            eps,
+        }
     }
     fn conv(&mut self, i: usize, o: usize, k: usize, d: usize) -> Conv1d {
         let s = (1.0 / (i * k) as f32).sqrt();
@@ -45,7 +52,10 @@ impl Rng {
         }
     }
     fn tdnn(&mut self, i: usize, o: usize, k: usize, d: usize, eps: f64) -> TdnnBlock {
-        TdnnBlock { conv: self.conv(i, o, k, d), norm: self.norm(o, eps) }
+        TdnnBlock {
+            conv: self.conv(i, o, k, d),
+            norm: self.norm(o, eps),
+        }
     }
 }
 
@@ -74,7 +84,9 @@ fn random_ecapa(cfg: &EcapaConfig, rng: &mut Rng) -> EcapaTdnn {
             SeRes2NetBlock {
                 tdnn1: rng.tdnn(ch[i - 1], ch[i], 1, 1, eps),
                 res2net_block: Res2NetBlock {
-                    blocks: (0..cfg.res2net_scale - 1).map(|_| rng.tdnn(c, c, k[i], d[i], eps)).collect(),
+                    blocks: (0..cfg.res2net_scale - 1)
+                        .map(|_| rng.tdnn(c, c, k[i], d[i], eps))
+                        .collect(),
                     scale: cfg.res2net_scale,
                 },
                 tdnn2: rng.tdnn(ch[i], ch[i], 1, 1, eps),
@@ -138,11 +150,18 @@ fn random_mdm(cfg: &DenoiserConfig, rng: &mut Rng) -> Mdm {
         })
         .collect();
     Mdm {
-        input_process: InputProcess { pose_embedding: rng.linear(m, d) },
-        embed_timestep: TimestepEmbedder { time_embed_0: rng.linear(d, d), time_embed_2: rng.linear(d, d) },
+        input_process: InputProcess {
+            pose_embedding: rng.linear(m, d),
+        },
+        embed_timestep: TimestepEmbedder {
+            time_embed_0: rng.linear(d, d),
+            time_embed_2: rng.linear(d, d),
+        },
         embed_prosody: rng.linear(e, d),
         layers,
-        output_process: OutputProcess { pose_final: rng.linear(d, m) },
+        output_process: OutputProcess {
+            pose_final: rng.linear(d, m),
+        },
         pe: positional_encoding(cfg.max_len, d),
         cfg: cfg.clone(),
     }
@@ -165,7 +184,11 @@ fn bench_fbank(c: &mut Criterion) {
     for secs in [10, 60] {
         let audio = audio_16k(secs, &mut rng);
         c.bench_function(&format!("fbank {secs} s (16 kHz)"), |b| {
-            b.iter(|| s2m_core::audio::fbank(black_box(&audio)).map(|f| f.nrows()).unwrap_or(0))
+            b.iter(|| {
+                s2m_core::audio::fbank(black_box(&audio))
+                    .map(|f| f.nrows())
+                    .unwrap_or(0)
+            })
         });
     }
 }
@@ -198,7 +221,11 @@ fn bench_denoiser(c: &mut Criterion) {
         let mut p = Array2::from_shape_fn((2, cfg.prosody_dim), |_| rng.next());
         p.row_mut(1).fill(0.0); // the null condition, as the CFG batch has it
         g.bench_function(name, |b| {
-            b.iter(|| mdm.forward(black_box(x.view()), 500, black_box(p.view())).map(|y| y[[0, 0, 0]]).unwrap_or(0.0))
+            b.iter(|| {
+                mdm.forward(black_box(x.view()), 500, black_box(p.view()))
+                    .map(|y| y[[0, 0, 0]])
+                    .unwrap_or(0.0)
+            })
         });
     }
     g.finish();

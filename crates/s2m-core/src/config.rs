@@ -204,11 +204,23 @@ impl ModelConfig {
             Some(other) => return Err(bad(format!("metadata `format` is {other:?}, expected \"s2m\""))),
             None => return Err(bad("metadata has no `format` key (not an s2m model file)")),
         }
-        let supported = SUPPORTED_FORMAT_VERSIONS.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ");
-        let version = meta.get("format_version").ok_or_else(|| bad("metadata has no `format_version` key"))?;
-        let v: u32 =
-            version.trim().parse().ok().filter(|v| SUPPORTED_FORMAT_VERSIONS.contains(v)).ok_or_else(|| {
-                bad(format!("unsupported model format version {version:?} (this build reads: {supported})"))
+        let supported = SUPPORTED_FORMAT_VERSIONS
+            .iter()
+            .map(|v| v.to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
+        let version = meta
+            .get("format_version")
+            .ok_or_else(|| bad("metadata has no `format_version` key"))?;
+        let v: u32 = version
+            .trim()
+            .parse()
+            .ok()
+            .filter(|v| SUPPORTED_FORMAT_VERSIONS.contains(v))
+            .ok_or_else(|| {
+                bad(format!(
+                    "unsupported model format version {version:?} (this build reads: {supported})"
+                ))
             })?;
         let json = meta.get("config").ok_or_else(|| bad("metadata has no `config` key"))?;
         let cfg: ModelConfig = serde_json::from_str(json)
@@ -225,8 +237,9 @@ impl ModelConfig {
 
     /// [`Self::from_metadata`] on a file's metadata (a file without metadata is an error naming it).
     pub fn from_weights(file: &WeightsFile) -> Result<Self> {
-        let meta =
-            file.metadata().ok_or_else(|| bad(format!("{}: no __metadata__ (not an s2m model file)", file.name())))?;
+        let meta = file
+            .metadata()
+            .ok_or_else(|| bad(format!("{}: no __metadata__ (not an s2m model file)", file.name())))?;
         Self::from_metadata(meta).map_err(|e| match e {
             Error::Config(m) => Error::Config(format!("{}: {m}", file.name())),
             other => other,
@@ -254,7 +267,10 @@ impl ModelConfig {
             )));
         }
         if m.dim != d.motion_dim {
-            return Err(bad(format!("motion.dim = {} but denoiser.motion_dim = {}", m.dim, d.motion_dim)));
+            return Err(bad(format!(
+                "motion.dim = {} but denoiser.motion_dim = {}",
+                m.dim, d.motion_dim
+            )));
         }
         if m.max_frames + 1 > d.max_len {
             return Err(bad(format!(
@@ -275,10 +291,16 @@ impl ModelConfig {
 impl AudioConfig {
     fn validate(&self) -> Result<()> {
         if self.sample_rate != 16000 {
-            return Err(bad(format!("audio.sample_rate = {}; only 16000 is supported", self.sample_rate)));
+            return Err(bad(format!(
+                "audio.sample_rate = {}; only 16000 is supported",
+                self.sample_rate
+            )));
         }
         if self.waveform_scale != 32768.0 {
-            return Err(bad(format!("audio.waveform_scale = {}; only 32768 is supported", self.waveform_scale)));
+            return Err(bad(format!(
+                "audio.waveform_scale = {}; only 32768 is supported",
+                self.waveform_scale
+            )));
         }
         self.fbank.validate()
     }
@@ -343,9 +365,11 @@ impl EcapaConfig {
         }
         for i in 0..n {
             if self.channels[i] == 0 || self.dilations[i] == 0 {
-                return Err(bad(format!("prosody_encoder: channels[{i}] and dilations[{i}] must be positive")));
+                return Err(bad(format!(
+                    "prosody_encoder: channels[{i}] and dilations[{i}] must be positive"
+                )));
             }
-            if self.kernel_sizes[i] % 2 == 0 {
+            if self.kernel_sizes[i].is_multiple_of(2) {
                 return Err(bad(format!(
                     "prosody_encoder.kernel_sizes[{i}] = {}; only odd kernels keep the frame count",
                     self.kernel_sizes[i]
@@ -353,7 +377,7 @@ impl EcapaConfig {
             }
         }
         for i in 1..n - 1 {
-            if self.channels[i] % self.res2net_scale != 0 {
+            if !self.channels[i].is_multiple_of(self.res2net_scale) {
                 return Err(bad(format!(
                     "prosody_encoder.channels[{i}] = {} is not divisible by res2net_scale = {}",
                     self.channels[i], self.res2net_scale
@@ -391,25 +415,37 @@ impl DenoiserConfig {
             }
         }
         if self.motion_dim != 129 {
-            return Err(bad(format!("denoiser.motion_dim = {}; the motion layout has 129 values", self.motion_dim)));
+            return Err(bad(format!(
+                "denoiser.motion_dim = {}; the motion layout has 129 values",
+                self.motion_dim
+            )));
         }
-        if self.latent_dim % self.num_heads != 0 {
+        if !self.latent_dim.is_multiple_of(self.num_heads) {
             return Err(bad(format!(
                 "denoiser.num_heads = {} does not divide latent_dim = {}",
                 self.num_heads, self.latent_dim
             )));
         }
-        if self.latent_dim % 2 != 0 {
-            return Err(bad(format!("denoiser.latent_dim = {} must be even (sin/cos pairs)", self.latent_dim)));
+        if !self.latent_dim.is_multiple_of(2) {
+            return Err(bad(format!(
+                "denoiser.latent_dim = {} must be even (sin/cos pairs)",
+                self.latent_dim
+            )));
         }
         if self.activation != "gelu" {
-            return Err(bad(format!("denoiser.activation = {:?}; only \"gelu\" is supported", self.activation)));
+            return Err(bad(format!(
+                "denoiser.activation = {:?}; only \"gelu\" is supported",
+                self.activation
+            )));
         }
         if self.max_len < 2 {
             return Err(bad(format!("denoiser.max_len = {} must be at least 2", self.max_len)));
         }
         if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
-            return Err(bad(format!("denoiser.layer_norm_eps = {} must be positive", self.layer_norm_eps)));
+            return Err(bad(format!(
+                "denoiser.layer_norm_eps = {} must be positive",
+                self.layer_norm_eps
+            )));
         }
         Ok(())
     }
@@ -427,19 +463,31 @@ impl DiffusionConfig {
             )));
         }
         if self.predict != "x0" {
-            return Err(bad(format!("diffusion.predict = {:?}; only \"x0\" is supported", self.predict)));
+            return Err(bad(format!(
+                "diffusion.predict = {:?}; only \"x0\" is supported",
+                self.predict
+            )));
         }
         if self.variance != "fixed_small" {
-            return Err(bad(format!("diffusion.variance = {:?}; only \"fixed_small\" is supported", self.variance)));
+            return Err(bad(format!(
+                "diffusion.variance = {:?}; only \"fixed_small\" is supported",
+                self.variance
+            )));
         }
         if !(self.cosine_s.is_finite() && self.cosine_s >= 0.0) {
-            return Err(bad(format!("diffusion.cosine_s = {} must be finite and >= 0", self.cosine_s)));
+            return Err(bad(format!(
+                "diffusion.cosine_s = {} must be finite and >= 0",
+                self.cosine_s
+            )));
         }
         if !(self.max_beta > 0.0 && self.max_beta < 1.0) {
             return Err(bad(format!("diffusion.max_beta = {} must be in (0, 1)", self.max_beta)));
         }
         if !self.guidance_scale.is_finite() {
-            return Err(bad(format!("diffusion.guidance_scale = {} must be finite", self.guidance_scale)));
+            return Err(bad(format!(
+                "diffusion.guidance_scale = {} must be finite",
+                self.guidance_scale
+            )));
         }
         Ok(())
     }
@@ -489,7 +537,10 @@ pub(crate) mod tests {
 
     /// A valid tiny config (the README's example), as JSON.
     pub(crate) fn tiny_json() -> serde_json::Value {
-        let joints: Vec<usize> = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21].into_iter().chain(25..55).collect();
+        let joints: Vec<usize> = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
+            .into_iter()
+            .chain(25..55)
+            .collect();
         let names: Vec<String> = joints.iter().map(|j| format!("j{j}")).collect();
         let parents: Vec<i64> = std::iter::once(-1).chain((1..55).map(|i| (i - 1) / 2)).collect();
         serde_json::json!({
@@ -522,7 +573,9 @@ pub(crate) mod tests {
     }
 
     fn err_of(cfg: &serde_json::Value) -> String {
-        ModelConfig::from_metadata(&meta(cfg, "1")).expect_err("must fail").to_string()
+        ModelConfig::from_metadata(&meta(cfg, "1"))
+            .expect_err("must fail")
+            .to_string()
     }
 
     #[test]
@@ -534,11 +587,18 @@ pub(crate) mod tests {
 
     #[test]
     fn unknown_version_names_found_and_supported() {
-        let e = ModelConfig::from_metadata(&meta(&tiny_json(), "7")).expect_err("v7").to_string();
+        let e = ModelConfig::from_metadata(&meta(&tiny_json(), "7"))
+            .expect_err("v7")
+            .to_string();
         assert!(e.contains("\"7\"") && e.contains("reads: 1"), "{e}");
         let mut m = meta(&tiny_json(), "1");
         m.insert("format".into(), "gguf".into());
-        assert!(ModelConfig::from_metadata(&m).expect_err("format").to_string().contains("gguf"));
+        assert!(
+            ModelConfig::from_metadata(&m)
+                .expect_err("format")
+                .to_string()
+                .contains("gguf")
+        );
     }
 
     #[test]

@@ -125,8 +125,10 @@ impl SeBlock {
     /// `x [F, C] → [F, C]`, in place.
     pub fn forward_inplace(&self, x: &mut Array2<f32>) {
         let f = x.nrows() as f64;
-        let mean: Array1<f32> =
-            x.axis_iter(Axis(1)).map(|col| (col.iter().map(|&v| v as f64).sum::<f64>() / f) as f32).collect();
+        let mean: Array1<f32> = x
+            .axis_iter(Axis(1))
+            .map(|col| (col.iter().map(|&v| v as f64).sum::<f64>() / f) as f32)
+            .collect();
         let mean = mean.insert_axis(Axis(0));
         let mut s = self.conv1.forward(mean.view());
         relu_inplace(&mut s);
@@ -299,7 +301,7 @@ pub struct EcapaTrace {
 /// (TDNNBlock), `blocks.{1..n-2}.*` (SE-Res2Net blocks), `mfa.*`, `asp.*`, `asp_norm.*`, `fc.*`.
 #[derive(Clone, Debug)]
 pub struct EcapaTdnn {
-    /// `blocks.0`: TDNNBlock(input_dim, channels[0], kernel_sizes[0], dilations[0]).
+    /// `blocks.0`: `TDNNBlock(input_dim, channels[0], kernel_sizes[0], dilations[0])`.
     pub blocks0: TdnnBlock,
     /// `blocks.{i}` for i = 1..n-2 (element i-1): SE-Res2Net blocks.
     pub se_blocks: Vec<SeRes2NetBlock>,

@@ -20,7 +20,7 @@
 //! | `pe` | — (computed at load, not a weight) | `[max_len, d]` |
 //!
 //! Forward (SPEC §3, traps §8.1–2): token = `time_embed.2(silu(time_embed.0(pe[t])))` +
-//! `embed_prosody(e)`; sequence `[token, frame 0 … N-1]` + `pe[0..N+1]` (the token gets pe[0]);
+//! `embed_prosody(e)`; sequence `[token, frame 0 … N-1]` + `pe[0..N+1]` (the token gets `pe[0]`);
 //! POST-norm encoder layers with exact-erf GELU; drop the token; `poseFinal`. A zero prosody row
 //! is the null condition (the token is then exactly `embed_prosody.bias` + time embedding).
 
@@ -116,7 +116,8 @@ impl TransformerEncoderLayer {
             let q = qkv.slice(s![rows.clone(), 0..d]);
             let k = qkv.slice(s![rows.clone(), d..2 * d]);
             let v = qkv.slice(s![rows.clone(), 2 * d..3 * d]);
-            attn.slice_mut(s![rows, ..]).assign(&ops::attention(q, k, v, sa.num_heads));
+            attn.slice_mut(s![rows, ..])
+                .assign(&ops::attention(q, k, v, sa.num_heads));
         }
         x += &sa.out_proj.forward(attn.view());
         self.norm1.forward_inplace(x.view_mut());
@@ -175,7 +176,7 @@ pub struct Mdm {
     /// `output_process`.
     pub output_process: OutputProcess,
     /// Positional-encoding table `[max_len, d]` ([`ops::positional_encoding`]); rows serve both
-    /// the sequence positions (0..N+1) and the timestep embedding (pe[t]).
+    /// the sequence positions (0..N+1) and the timestep embedding (`pe[t]`).
     pub pe: Array2<f32>,
     /// The configuration it was built with.
     pub cfg: DenoiserConfig,
@@ -187,10 +188,20 @@ impl Mdm {
     pub fn load(w: &Weights, cfg: &DenoiserConfig) -> Result<Self> {
         cfg.validate()?;
         let (d, m, e) = (cfg.latent_dim, cfg.motion_dim, cfg.prosody_dim);
-        check(w, "input_process.poseEmbedding.weight", &[d, m], "[latent_dim, motion_dim]")?;
+        check(
+            w,
+            "input_process.poseEmbedding.weight",
+            &[d, m],
+            "[latent_dim, motion_dim]",
+        )?;
         check(w, "embed_prosody.weight", &[d, e], "[latent_dim, prosody_dim]")?;
         let layers_w = w.pp("seqTransEncoder").pp("layers");
-        check(&layers_w, "0.linear1.weight", &[cfg.ff_size, d], "[ff_size, latent_dim]")?;
+        check(
+            &layers_w,
+            "0.linear1.weight",
+            &[cfg.ff_size, d],
+            "[ff_size, latent_dim]",
+        )?;
         let found = (0..).take_while(|i| layers_w.contains_prefix(&i.to_string())).count();
         if found != cfg.num_layers {
             return Err(Error::Config(format!(
@@ -212,7 +223,9 @@ impl Mdm {
             layers: (0..cfg.num_layers)
                 .map(|i| TransformerEncoderLayer::load(&layers_w.pp(i), cfg))
                 .collect::<Result<_>>()?,
-            output_process: OutputProcess { pose_final: Linear::load(&w.pp("output_process").pp("poseFinal"), d, m)? },
+            output_process: OutputProcess {
+                pose_final: Linear::load(&w.pp("output_process").pp("poseFinal"), d, m)?,
+            },
             pe: ops::positional_encoding(cfg.max_len, d),
             cfg: cfg.clone(),
         })
@@ -286,11 +299,20 @@ impl Mdm {
             )));
         }
         if let Some(i) = x_t.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite(format!("denoiser input x_t[{}, {}, {}]", i / (n * m), (i / m) % n, i % m)));
+            return Err(Error::NonFinite(format!(
+                "denoiser input x_t[{}, {}, {}]",
+                i / (n * m),
+                (i / m) % n,
+                i % m
+            )));
         }
         if let Some(i) = prosody.iter().position(|v| !v.is_finite()) {
             let e = self.cfg.prosody_dim;
-            return Err(Error::NonFinite(format!("denoiser input prosody[{}, {}]", i / e, i % e)));
+            return Err(Error::NonFinite(format!(
+                "denoiser input prosody[{}, {}]",
+                i / e,
+                i % e
+            )));
         }
         Ok(())
     }
@@ -306,7 +328,9 @@ impl Mdm {
         let (b, n, m) = x_t.dim();
         let d = self.cfg.latent_dim;
         let l = n + 1;
-        let frames = x_t.to_shape(((b * n, m), ndarray::Order::RowMajor)).map_err(shape_err)?;
+        let frames = x_t
+            .to_shape(((b * n, m), ndarray::Order::RowMajor))
+            .map_err(shape_err)?;
         let h = self.input_process.pose_embedding.forward(frames.view());
         let time_emb = self.embed_timestep.forward(self.pe.row(t));
         let mut tokens = self.embed_prosody.forward(prosody);
@@ -334,7 +358,8 @@ impl Mdm {
         // drop the condition token of each sequence
         let mut out = Array2::<f32>::zeros((b * n, d));
         for i in 0..b {
-            out.slice_mut(s![i * n..(i + 1) * n, ..]).assign(&x.slice(s![i * l + 1..(i + 1) * l, ..]));
+            out.slice_mut(s![i * n..(i + 1) * n, ..])
+                .assign(&x.slice(s![i * l + 1..(i + 1) * l, ..]));
         }
         Ok(self.output_process.pose_final.forward(out.view()))
     }

@@ -71,7 +71,11 @@ pub fn softmax_rows_inplace(mut x: ArrayViewMut2<f32>) {
 /// (before the output projection).
 pub fn attention(q: ArrayView2<f32>, k: ArrayView2<f32>, v: ArrayView2<f32>, heads: usize) -> Array2<f32> {
     let (len, width) = q.dim();
-    assert_eq!(width % heads, 0, "attention: width {width} not divisible by {heads} heads");
+    assert_eq!(
+        width % heads,
+        0,
+        "attention: width {width} not divisible by {heads} heads"
+    );
     let hd = width / heads;
     let scale = 1.0 / (hd as f32).sqrt();
     let mut out = Array2::<f32>::zeros((len, width));
@@ -119,7 +123,10 @@ pub fn conv1d(
 ) -> Array2<f32> {
     let (t_in, c_in) = x.dim();
     let (c_out, w_in, k) = w.dim();
-    assert_eq!(w_in, c_in, "conv1d: weight expects {w_in} input channels, input has {c_in}");
+    assert_eq!(
+        w_in, c_in,
+        "conv1d: weight expects {w_in} input channels, input has {c_in}"
+    );
     let t_out = (t_in + 2 * padding).saturating_sub(dilation * (k.max(1) - 1));
     let mut y = if k == 1 && padding == 0 {
         x.dot(&w.index_axis(Axis(2), 0).t())
@@ -131,7 +138,8 @@ pub fn conv1d(
             for j in 0..k {
                 let src = (t + j * dilation) as isize - padding as isize;
                 if src >= 0 && (src as usize) < t_in {
-                    row.slice_mut(ndarray::s![j * c_in..(j + 1) * c_in]).assign(&x.row(src as usize));
+                    row.slice_mut(ndarray::s![j * c_in..(j + 1) * c_in])
+                        .assign(&x.row(src as usize));
                 }
             }
         }
@@ -158,7 +166,10 @@ pub struct Linear {
 impl Linear {
     /// Load `{prefix}.weight [out, in]` and `{prefix}.bias [out]`.
     pub fn load(w: &Weights, in_dim: usize, out_dim: usize) -> Result<Self> {
-        Ok(Self { weight: w.get2("weight", [out_dim, in_dim])?, bias: w.get1("bias", out_dim)? })
+        Ok(Self {
+            weight: w.get2("weight", [out_dim, in_dim])?,
+            bias: w.get1("bias", out_dim)?,
+        })
     }
     /// `x [m, in] → [m, out]`.
     pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
@@ -184,7 +195,11 @@ pub struct LayerNorm {
 impl LayerNorm {
     /// Load `{prefix}.weight [dim]` and `{prefix}.bias [dim]`.
     pub fn load(w: &Weights, dim: usize, eps: f64) -> Result<Self> {
-        Ok(Self { weight: w.get1("weight", dim)?, bias: w.get1("bias", dim)?, eps })
+        Ok(Self {
+            weight: w.get1("weight", dim)?,
+            bias: w.get1("bias", dim)?,
+            eps,
+        })
     }
     /// Normalise each row of `x [m, dim]` in place.
     pub fn forward_inplace(&self, x: ArrayViewMut2<f32>) {
@@ -213,11 +228,22 @@ pub struct Conv1d {
 impl Conv1d {
     /// Load `{prefix}.weight [out, in, k]`, `{prefix}.bias [out]`.
     pub fn load(w: &Weights, in_ch: usize, out_ch: usize, k: usize, dilation: usize, padding: usize) -> Result<Self> {
-        Ok(Self { weight: w.get3("weight", [out_ch, in_ch, k])?, bias: w.get1("bias", out_ch)?, dilation, padding })
+        Ok(Self {
+            weight: w.get3("weight", [out_ch, in_ch, k])?,
+            bias: w.get1("bias", out_ch)?,
+            dilation,
+            padding,
+        })
     }
     /// `x [T, in] → [T', out]` (see [`conv1d`]).
     pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
-        conv1d(x, self.weight.view(), Some(self.bias.view()), self.dilation, self.padding)
+        conv1d(
+            x,
+            self.weight.view(),
+            Some(self.bias.view()),
+            self.dilation,
+            self.padding,
+        )
     }
     /// Number of parameters.
     pub fn n_params(&self) -> usize {
@@ -241,7 +267,7 @@ mod tests {
     #[test]
     fn gelu_known_values() {
         // gelu(1) = 0.5 (1 + erf(1/√2)) = 0.8413447460685429
-        assert!((gelu(1.0) - 0.841_344_75).abs() < 1e-7);
+        assert!((gelu(1.0) - 0.841_344_7).abs() < 1e-7);
         assert_eq!(gelu(0.0), 0.0);
     }
 
@@ -297,8 +323,13 @@ mod conv_tests {
             s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
         };
-        for &(t, ci, co, k, d) in &[(7, 3, 4, 5, 1), (9, 2, 3, 3, 3), (1, 4, 2, 3, 2), (5, 3, 2, 1, 1), (2, 2, 2, 5, 4)]
-        {
+        for &(t, ci, co, k, d) in &[
+            (7, 3, 4, 5, 1),
+            (9, 2, 3, 3, 3),
+            (1, 4, 2, 3, 2),
+            (5, 3, 2, 1, 1),
+            (2, 2, 2, 5, 4),
+        ] {
             let x = Array2::from_shape_fn((t, ci), |_| r());
             let w = Array3::from_shape_fn((co, ci, k), |_| r());
             let b = Array1::from_shape_fn(co, |_| r());

@@ -47,7 +47,10 @@ impl WeightsFile {
     /// truncated file is an [`Error::Weights`] naming the file.
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         Self::from_bytes_named(bytes, path.display().to_string())
     }
 
@@ -71,11 +74,27 @@ impl WeightsFile {
             // `read_metadata` has validated the offsets against the buffer; stay defensive.
             let (start, end) = (base + s, base + e);
             if end > bytes.len() || start > end {
-                return Err(Error::Weights(format!("{name}: tensor `{key}` has data offsets outside the file")));
+                return Err(Error::Weights(format!(
+                    "{name}: tensor `{key}` has data offsets outside the file"
+                )));
             }
-            tensors.insert(key, Entry { dtype: info.dtype, shape: info.shape.clone(), start, end });
+            tensors.insert(
+                key,
+                Entry {
+                    dtype: info.dtype,
+                    shape: info.shape.clone(),
+                    start,
+                    end,
+                },
+            );
         }
-        Ok(Self { name, bytes, metadata: meta.metadata().clone(), tensors, used: RefCell::new(BTreeSet::new()) })
+        Ok(Self {
+            name,
+            bytes,
+            metadata: meta.metadata().clone(),
+            tensors,
+            used: RefCell::new(BTreeSet::new()),
+        })
     }
 
     /// The file's name as used in error messages.
@@ -90,7 +109,10 @@ impl WeightsFile {
 
     /// A view at the root (empty prefix).
     pub fn root(&self) -> Weights<'_> {
-        Weights { file: self, prefix: String::new() }
+        Weights {
+            file: self,
+            prefix: String::new(),
+        }
     }
 
     /// All tensor keys, sorted.
@@ -116,7 +138,11 @@ impl WeightsFile {
     /// Total number of elements of the tensors whose key starts with `prefix`.
     /// E.g. `n_params_under("prosody_encoder.")` is the expressivity encoder's parameter count.
     pub fn n_params_under(&self, prefix: &str) -> usize {
-        self.tensors.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, e)| e.shape.iter().product::<usize>()).sum()
+        self.tensors
+            .iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(_, e)| e.shape.iter().product::<usize>())
+            .sum()
     }
 
     /// Number of tensors whose key starts with `prefix`.
@@ -146,7 +172,9 @@ impl WeightsFile {
     }
 
     fn entry(&self, key: &str) -> Result<&Entry> {
-        self.tensors.get(key).ok_or_else(|| Error::Weights(format!("{}: missing tensor `{key}`", self.name)))
+        self.tensors
+            .get(key)
+            .ok_or_else(|| Error::Weights(format!("{}: missing tensor `{key}`", self.name)))
     }
 
     fn raw(&self, e: &Entry) -> &[u8] {
@@ -158,9 +186,18 @@ impl WeightsFile {
         let e = self.entry(key)?;
         let raw = self.raw(e);
         let data: Vec<f32> = match e.dtype {
-            Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-            Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
-            Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+            Dtype::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            Dtype::F16 => raw
+                .chunks_exact(2)
+                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            Dtype::BF16 => raw
+                .chunks_exact(2)
+                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
             other => {
                 return Err(Error::Weights(format!(
                     "{}: tensor `{key}` has dtype {other:?}; supported: F32, F16, BF16",
@@ -184,8 +221,15 @@ pub struct Weights<'a> {
 impl<'a> Weights<'a> {
     /// Push a key segment: `w.pp("layers").pp(3)` reads keys under `…layers.3.`.
     pub fn pp(&self, segment: impl std::fmt::Display) -> Weights<'a> {
-        let prefix = if self.prefix.is_empty() { segment.to_string() } else { format!("{}.{}", self.prefix, segment) };
-        Weights { file: self.file, prefix }
+        let prefix = if self.prefix.is_empty() {
+            segment.to_string()
+        } else {
+            format!("{}.{}", self.prefix, segment)
+        };
+        Weights {
+            file: self.file,
+            prefix,
+        }
     }
 
     /// The file this view reads.
@@ -200,7 +244,11 @@ impl<'a> Weights<'a> {
 
     /// The full key of `name` under this prefix.
     pub fn key(&self, name: &str) -> String {
-        if self.prefix.is_empty() { name.to_string() } else { format!("{}.{}", self.prefix, name) }
+        if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{}", self.prefix, name)
+        }
     }
 
     /// Whether the tensor `prefix.name` exists.
@@ -211,7 +259,11 @@ impl<'a> Weights<'a> {
     /// Whether any tensor key starts with `prefix.name.` (a sub-module exists).
     pub fn contains_prefix(&self, name: &str) -> bool {
         let p = format!("{}.", self.key(name));
-        self.file.tensors.range(p.clone()..).next().is_some_and(|(k, _)| k.starts_with(&p))
+        self.file
+            .tensors
+            .range(p.clone()..)
+            .next()
+            .is_some_and(|(k, _)| k.starts_with(&p))
     }
 
     /// The shape of `prefix.name` without reading it (does not mark it used).
@@ -272,7 +324,12 @@ impl<'a> Weights<'a> {
                 self.file.name, e.dtype
             )));
         }
-        let v = self.file.raw(e).chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect();
+        let v = self
+            .file
+            .raw(e)
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect();
         self.file.used.borrow_mut().insert(key);
         ArrayD::from_shape_vec(IxDyn(&e.shape), v).map_err(|err| self.shape_err(name, err))
     }
@@ -287,7 +344,12 @@ impl<'a> Weights<'a> {
                 self.file.name, e.dtype
             )));
         }
-        let v = self.file.raw(e).chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect();
+        let v = self
+            .file
+            .raw(e)
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect();
         self.file.used.borrow_mut().insert(key);
         ArrayD::from_shape_vec(IxDyn(&e.shape), v).map_err(|err| self.shape_err(name, err))
     }
@@ -318,7 +380,12 @@ mod tests {
     #[test]
     fn prefix_path_is_key_and_shapes_are_checked() {
         let f = file_with(&[
-            ("a.b.0.weight", Dtype::F32, vec![2, 3], f32_bytes(&[1., 2., 3., 4., 5., 6.])),
+            (
+                "a.b.0.weight",
+                Dtype::F32,
+                vec![2, 3],
+                f32_bytes(&[1., 2., 3., 4., 5., 6.]),
+            ),
             ("a.b.0.bias", Dtype::F32, vec![2], f32_bytes(&[7., 8.])),
         ]);
         let w = f.root().pp("a").pp("b").pp(0);
@@ -326,7 +393,10 @@ mod tests {
         let m = w.get2("weight", [2, 3]).expect("get2");
         assert_eq!(m[[1, 2]], 6.0);
         let err = w.get1("bias", 3).expect_err("shape").to_string();
-        assert!(err.contains("a.b.0.bias") && err.contains("[2]") && err.contains("[3]"), "{err}");
+        assert!(
+            err.contains("a.b.0.bias") && err.contains("[2]") && err.contains("[3]"),
+            "{err}"
+        );
         let err = f.finish().expect_err("bias unused").to_string();
         assert!(err.contains("a.b.0.bias") && !err.contains("a.b.0.weight"), "{err}");
         w.get1("bias", 2).expect("bias");
@@ -341,8 +411,14 @@ mod tests {
 
     #[test]
     fn half_types_convert_and_others_are_rejected() {
-        let h: Vec<u8> = [1.5f32, -2.0].iter().flat_map(|&x| half::f16::from_f32(x).to_le_bytes()).collect();
-        let b: Vec<u8> = [0.25f32, 3.0].iter().flat_map(|&x| half::bf16::from_f32(x).to_le_bytes()).collect();
+        let h: Vec<u8> = [1.5f32, -2.0]
+            .iter()
+            .flat_map(|&x| half::f16::from_f32(x).to_le_bytes())
+            .collect();
+        let b: Vec<u8> = [0.25f32, 3.0]
+            .iter()
+            .flat_map(|&x| half::bf16::from_f32(x).to_le_bytes())
+            .collect();
         let f = file_with(&[
             ("h", Dtype::F16, vec![2], h),
             ("b", Dtype::BF16, vec![2], b),
@@ -358,11 +434,22 @@ mod tests {
     fn corrupt_and_truncated_bytes_are_errors() {
         let f = file_with(&[("x", Dtype::F32, vec![4], f32_bytes(&[1., 2., 3., 4.]))]);
         let good = f.bytes.clone();
-        for bad in [good[..good.len() - 3].to_vec(), good[..5].to_vec(), b"hello world, not safetensors".to_vec()] {
-            let err = WeightsFile::from_bytes_named(bad, "m.safetensors".into()).expect_err("bad").to_string();
-            assert!(err.contains("m.safetensors") && err.contains("not a valid safetensors"), "{err}");
+        for bad in [
+            good[..good.len() - 3].to_vec(),
+            good[..5].to_vec(),
+            b"hello world, not safetensors".to_vec(),
+        ] {
+            let err = WeightsFile::from_bytes_named(bad, "m.safetensors".into())
+                .expect_err("bad")
+                .to_string();
+            assert!(
+                err.contains("m.safetensors") && err.contains("not a valid safetensors"),
+                "{err}"
+            );
         }
-        let err = WeightsFile::open("/nonexistent/dir/m.safetensors").expect_err("io").to_string();
+        let err = WeightsFile::open("/nonexistent/dir/m.safetensors")
+            .expect_err("io")
+            .to_string();
         assert!(err.contains("/nonexistent/dir/m.safetensors"), "{err}");
     }
 }

@@ -57,7 +57,17 @@ fn trace_value<'a>(tr: &'a s2m_core::ecapa_tdnn::EcapaTrace, k: &str) -> &'a [f3
     a.expect("standard layout")
 }
 
-const KEYS: &[&str] = &["blocks.0", "blocks.1", "blocks.2", "blocks.3", "mfa", "asp", "asp_norm", "fc", "embedding"];
+const KEYS: &[&str] = &[
+    "blocks.0",
+    "blocks.1",
+    "blocks.2",
+    "blocks.3",
+    "mfa",
+    "asp",
+    "asp_norm",
+    "fc",
+    "embedding",
+];
 
 #[test]
 fn ecapa_intermediates_match_pytorch() {
@@ -65,7 +75,12 @@ fn ecapa_intermediates_match_pytorch() {
     let cfg = ModelConfig::from_weights(&model).expect("config");
     let enc = EcapaTdnn::load(&model.root().pp("prosody_encoder"), &cfg.prosody_encoder).expect("load encoder");
     for clip in ["f8", "f40"] {
-        let input = fx.root().get_any(&format!("{clip}.input")).expect("input").into_dimensionality::<Ix2>().expect("2-D");
+        let input = fx
+            .root()
+            .get_any(&format!("{clip}.input"))
+            .expect("input")
+            .into_dimensionality::<Ix2>()
+            .expect("2-D");
         let tr = enc.forward_traced(input.view()).expect("forward");
         assert_eq!(tr.blocks.len(), 4);
         for k in KEYS {
@@ -93,7 +108,12 @@ fn ecapa_f40_float32_ill_conditioned() {
     let (model, fx) = load();
     let cfg = ModelConfig::from_weights(&model).expect("config");
     let enc = EcapaTdnn::load(&model.root().pp("prosody_encoder"), &cfg.prosody_encoder).expect("load encoder");
-    let input = fx.root().get_any("f40.input").expect("input").into_dimensionality::<Ix2>().expect("2-D");
+    let input = fx
+        .root()
+        .get_any("f40.input")
+        .expect("input")
+        .into_dimensionality::<Ix2>()
+        .expect("2-D");
     let tr = enc.forward_traced(input.view()).expect("forward");
     for key in ILL_CONDITIONED {
         check(key, trace_value(&tr, key.trim_start_matches("f40.")), &fx, key);
@@ -108,13 +128,28 @@ fn ecapa_from_reference_fbank_matches_pytorch() {
     let enc = EcapaTdnn::load(&model.root().pp("prosody_encoder"), &cfg.prosody_encoder).expect("load encoder");
     let mean = model.root().get1("gcmvn_mean", 80).expect("gcmvn_mean");
     let std = model.root().get1("gcmvn_std", 80).expect("gcmvn_std");
-    let fbank: Array2<f32> = fx.root().get_any("frontend.fbank").expect("fbank").into_dimensionality().expect("2-D");
+    let fbank: Array2<f32> = fx
+        .root()
+        .get_any("frontend.fbank")
+        .expect("fbank")
+        .into_dimensionality()
+        .expect("2-D");
     let normed = (&fbank - &mean) / &std;
     let e = enc.forward(normed.view()).expect("forward");
-    check("frontend.embedding (from frontend.fbank)", e.as_slice().expect("std"), &fx, "frontend.embedding");
+    check(
+        "frontend.embedding (from frontend.fbank)",
+        e.as_slice().expect("std"),
+        &fx,
+        "frontend.embedding",
+    );
     let norm: f32 = e.iter().map(|v| v * v).sum::<f32>().sqrt();
     assert!((norm - 1.0).abs() < 1e-6, "embedding is L2-normalised: ‖e‖ = {norm}");
-    let _ = fx.root().get_any("frontend.embedding").expect("e").into_dimensionality::<Ix1>().expect("1-D");
+    let _ = fx
+        .root()
+        .get_any("frontend.embedding")
+        .expect("e")
+        .into_dimensionality::<Ix1>()
+        .expect("1-D");
 }
 
 #[test]
@@ -122,14 +157,52 @@ fn ecapa_rejects_empty_and_non_finite_input() {
     let (model, _) = load();
     let cfg = ModelConfig::from_weights(&model).expect("config");
     let enc = EcapaTdnn::load(&model.root().pp("prosody_encoder"), &cfg.prosody_encoder).expect("load encoder");
-    let err = enc.forward(Array2::<f32>::zeros((0, 80)).view()).expect_err("F = 0").to_string();
+    let err = enc
+        .forward(Array2::<f32>::zeros((0, 80)).view())
+        .expect_err("F = 0")
+        .to_string();
     assert!(err.contains("0 frames"), "{err}");
     let mut x = Array2::<f32>::zeros((3, 80));
     x[[1, 7]] = f32::NAN;
     let err = enc.forward(x.view()).expect_err("NaN").to_string();
     assert!(err.contains("non-finite") && err.contains("[1, 7]"), "{err}");
-    let err = enc.forward(Array2::<f32>::zeros((3, 64)).view()).expect_err("width").to_string();
+    let err = enc
+        .forward(Array2::<f32>::zeros((3, 64)).view())
+        .expect_err("width")
+        .to_string();
     assert!(err.contains("64 bins"), "{err}");
     // a single frame works (F >= 1)
     enc.forward(Array2::<f32>::zeros((1, 80)).view()).expect("F = 1");
+}
+
+/// The whole front end: `frontend.wave` (22.05 kHz) → resample → fbank → gcmvn → ECAPA, against
+/// `frontend.embedding` (PyTorch: torchaudio resample + float32 kaldi fbank + the same encoder).
+#[test]
+fn ecapa_from_wave_matches_pytorch() {
+    let (model, fx) = load();
+    let cfg = ModelConfig::from_weights(&model).expect("config");
+    let enc = EcapaTdnn::load(&model.root().pp("prosody_encoder"), &cfg.prosody_encoder).expect("load encoder");
+    let mean = model.root().get1("gcmvn_mean", 80).expect("gcmvn_mean");
+    let std = model.root().get1("gcmvn_std", 80).expect("gcmvn_std");
+    let wave = fx
+        .root()
+        .get_any("frontend.wave")
+        .expect("wave")
+        .iter()
+        .copied()
+        .collect::<Vec<f32>>();
+    let w = s2m_core::audio::Waveform {
+        samples: wave,
+        sample_rate: 22050,
+    };
+    let fbank = s2m_core::audio::fbank_from_waveform(&w).expect("fbank");
+    let e = enc
+        .forward(s2m_core::audio::gcmvn(&fbank, &mean, &std).view())
+        .expect("forward");
+    check(
+        "frontend.embedding (from frontend.wave)",
+        e.as_slice().expect("std"),
+        &fx,
+        "frontend.embedding",
+    );
 }

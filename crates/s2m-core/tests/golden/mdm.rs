@@ -18,10 +18,20 @@ struct Fx {
 
 impl Fx {
     fn a1(&self, k: &str) -> Array1<f32> {
-        self.file.root().get_any(k).expect(k).into_dimensionality::<Ix1>().expect("1-D")
+        self.file
+            .root()
+            .get_any(k)
+            .expect(k)
+            .into_dimensionality::<Ix1>()
+            .expect("1-D")
     }
     fn a2(&self, k: &str) -> Array2<f32> {
-        self.file.root().get_any(k).expect(k).into_dimensionality::<Ix2>().expect("2-D")
+        self.file
+            .root()
+            .get_any(k)
+            .expect(k)
+            .into_dimensionality::<Ix2>()
+            .expect("2-D")
     }
 }
 
@@ -29,7 +39,9 @@ fn setup() -> (Mdm, Fx) {
     let model = WeightsFile::open(fixtures_dir().join("model_tiny.safetensors")).expect("model_tiny fixture");
     let cfg = ModelConfig::from_weights(&model).expect("config");
     let mdm = Mdm::load(&model.root().pp("denoiser"), &cfg.denoiser).expect("load denoiser");
-    let fx = Fx { file: WeightsFile::open(fixtures_dir().join("denoiser.safetensors")).expect("denoiser fixture") };
+    let fx = Fx {
+        file: WeightsFile::open(fixtures_dir().join("denoiser.safetensors")).expect("denoiser fixture"),
+    };
     (mdm, fx)
 }
 
@@ -67,14 +79,29 @@ fn denoiser_cond_null_and_cfg_match_pytorch() {
     for (name, e) in [("cond", &prosody), ("null", &null)] {
         let tr = mdm.forward_traced(x_t.view(), t, e.view()).expect("forward");
         rel("time_emb", sl(&tr.time_emb), sl(&fx.a1("time_emb")), &[d]);
-        rel(&format!("{name}.token"), sl(&tr.token), sl(&fx.a1(&format!("{name}.token"))), &[d]);
-        rel(&format!("{name}.input"), sl(&tr.input), sl(&fx.a2(&format!("{name}.input"))), &[n + 1, d]);
+        rel(
+            &format!("{name}.token"),
+            sl(&tr.token),
+            sl(&fx.a1(&format!("{name}.token"))),
+            &[d],
+        );
+        rel(
+            &format!("{name}.input"),
+            sl(&tr.input),
+            sl(&fx.a2(&format!("{name}.input"))),
+            &[n + 1, d],
+        );
         assert_eq!(tr.layers.len(), mdm.cfg.num_layers);
         for (i, l) in tr.layers.iter().enumerate() {
             let k = format!("{name}.layers.{i}");
             rel(&k, sl(l), sl(&fx.a2(&k)), &[n + 1, d]);
         }
-        rel(&format!("{name}.x0"), sl(&tr.x0), sl(&fx.a2(&format!("{name}.x0"))), &[n, 129]);
+        rel(
+            &format!("{name}.x0"),
+            sl(&tr.x0),
+            sl(&fx.a2(&format!("{name}.x0"))),
+            &[n, 129],
+        );
     }
     // The null token is exactly embed_prosody.bias + time embedding (SPEC §8.2).
     let tr = mdm.forward_traced(x_t.view(), t, null.view()).expect("forward");
@@ -84,7 +111,10 @@ fn denoiser_cond_null_and_cfg_match_pytorch() {
     let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
     let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
     let out = mdm.forward(xb.view(), t, pb.view()).expect("batched forward");
-    let (cond, uncond) = (out.index_axis(Axis(0), 0).to_owned(), out.index_axis(Axis(0), 1).to_owned());
+    let (cond, uncond) = (
+        out.index_axis(Axis(0), 0).to_owned(),
+        out.index_axis(Axis(0), 1).to_owned(),
+    );
     rel("batched cond.x0", sl(&cond), sl(&fx.a2("cond.x0")), &[n, 129]);
     rel("batched null.x0", sl(&uncond), sl(&fx.a2("null.x0")), &[n, 129]);
     let s = 2.5f32;
@@ -99,11 +129,20 @@ fn denoiser_rejects_bad_inputs() {
     let p = fx.a1("prosody").insert_axis(Axis(0));
     let err = mdm.forward(x.view(), 5000, p.view()).expect_err("t").to_string();
     assert!(err.contains("timestep 5000"), "{err}");
-    let err = mdm.forward(Array3::<f32>::zeros((1, 0, 129)).view(), 3, p.view()).expect_err("N = 0").to_string();
+    let err = mdm
+        .forward(Array3::<f32>::zeros((1, 0, 129)).view(), 3, p.view())
+        .expect_err("N = 0")
+        .to_string();
     assert!(err.contains("0 frames"), "{err}");
-    let err = mdm.forward(Array3::<f32>::zeros((1, 5000, 129)).view(), 3, p.view()).expect_err("N").to_string();
+    let err = mdm
+        .forward(Array3::<f32>::zeros((1, 5000, 129)).view(), 3, p.view())
+        .expect_err("N")
+        .to_string();
     assert!(err.contains("5000 frames"), "{err}");
-    let err = mdm.forward(x.view(), 3, Array2::<f32>::zeros((2, 16)).view()).expect_err("B").to_string();
+    let err = mdm
+        .forward(x.view(), 3, Array2::<f32>::zeros((2, 16)).view())
+        .expect_err("B")
+        .to_string();
     assert!(err.contains("prosody has shape [2, 16]"), "{err}");
     let mut bad = x.clone();
     bad[[0, 4, 100]] = f32::INFINITY;

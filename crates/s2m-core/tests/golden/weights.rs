@@ -31,7 +31,12 @@ fn read_fixture() -> (Vec<Raw>, HashMap<String, String>) {
     let tensors = st
         .tensors()
         .into_iter()
-        .map(|(name, v)| Raw { name, dtype: v.dtype(), shape: v.shape().to_vec(), data: v.data().to_vec() })
+        .map(|(name, v)| Raw {
+            name,
+            dtype: v.dtype(),
+            shape: v.shape().to_vec(),
+            data: v.data().to_vec(),
+        })
         .collect();
     (tensors, meta.metadata().clone().expect("fixture has metadata"))
 }
@@ -39,7 +44,12 @@ fn read_fixture() -> (Vec<Raw>, HashMap<String, String>) {
 fn write(dir: &Path, file: &str, tensors: &[Raw], meta: &HashMap<String, String>) -> PathBuf {
     let views: Vec<(String, TensorView<'_>)> = tensors
         .iter()
-        .map(|t| (t.name.clone(), TensorView::new(t.dtype, t.shape.clone(), &t.data).expect("view")))
+        .map(|t| {
+            (
+                t.name.clone(),
+                TensorView::new(t.dtype, t.shape.clone(), &t.data).expect("view"),
+            )
+        })
         .collect();
     let bytes = safetensors::tensor::serialize(views, Some(meta.clone())).expect("serialize");
     let path = dir.join(file);
@@ -54,7 +64,12 @@ fn load_model(path: &Path) -> s2m_core::Result<(ModelConfig, EcapaTdnn, Mdm)> {
     let root = file.root();
     let enc = EcapaTdnn::load(&root.pp("prosody_encoder"), &cfg.prosody_encoder)?;
     let mdm = Mdm::load(&root.pp("denoiser"), &cfg.denoiser)?;
-    for (k, n) in [("gcmvn_mean", 80), ("gcmvn_std", 80), ("motion_mean", 129), ("motion_std", 129)] {
+    for (k, n) in [
+        ("gcmvn_mean", 80),
+        ("gcmvn_std", 80),
+        ("motion_mean", 129),
+        ("motion_std", 129),
+    ] {
         root.get1(k, n)?;
     }
     file.finish()?;
@@ -65,7 +80,11 @@ fn err_of(path: &Path) -> String {
     match load_model(path) {
         Ok(_) => panic!("{} loaded but should not", path.display()),
         Err(e) => {
-            eprintln!("{}: {e}", path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()));
+            eprintln!(
+                "{}: {e}",
+                path.file_name()
+                    .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+            );
             e.to_string()
         }
     }
@@ -111,7 +130,12 @@ fn extra_tensors_are_all_listed() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut t, meta) = read_fixture();
     for name in ["denoiser.extra.weight", "prosody_encoder.blocks.1.extra", "zzz_unused"] {
-        t.push(Raw { name: name.into(), dtype: Dtype::F32, shape: vec![1], data: 1f32.to_le_bytes().to_vec() });
+        t.push(Raw {
+            name: name.into(),
+            dtype: Dtype::F32,
+            shape: vec![1],
+            data: 1f32.to_le_bytes().to_vec(),
+        });
     }
     let err = err_of(&write(dir.path(), "extra.safetensors", &t, &meta));
     assert!(err.contains("3 unused tensors"), "{err}");
@@ -129,7 +153,10 @@ fn misshaped_tensor_names_key_and_both_shapes() {
     assert_eq!(r.shape, vec![48, 8, 1]);
     r.shape = vec![24, 16, 1];
     let err = err_of(&write(dir.path(), "shape.safetensors", &t, &meta));
-    assert!(err.contains(key) && err.contains("[24, 16, 1]") && err.contains("[48, 8, 1]"), "{err}");
+    assert!(
+        err.contains(key) && err.contains("[24, 16, 1]") && err.contains("[48, 8, 1]"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -138,7 +165,10 @@ fn metadata_contradicting_shapes_names_both() {
     let (t, mut meta) = read_fixture();
     edit_config(&mut meta, |c| c["denoiser"]["latent_dim"] = 64.into());
     let err = err_of(&write(dir.path(), "latent.safetensors", &t, &meta));
-    assert!(err.contains("latent_dim") && err.contains("[64, 129]") && err.contains("[32, 129]"), "{err}");
+    assert!(
+        err.contains("latent_dim") && err.contains("[64, 129]") && err.contains("[32, 129]"),
+        "{err}"
+    );
     assert!(err.contains("input_process.poseEmbedding.weight"), "{err}");
 
     let (t, mut meta) = read_fixture();
@@ -152,7 +182,10 @@ fn metadata_contradicting_shapes_names_both() {
         c["denoiser"]["prosody_dim"] = 8.into();
     });
     let err = err_of(&write(dir.path(), "embed.safetensors", &t, &meta));
-    assert!(err.contains("embed_dim") && err.contains("[8, 96, 1]") && err.contains("[16, 96, 1]"), "{err}");
+    assert!(
+        err.contains("embed_dim") && err.contains("[8, 96, 1]") && err.contains("[16, 96, 1]"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -161,7 +194,10 @@ fn unknown_format_version_and_missing_metadata_are_errors() {
     let (t, mut meta) = read_fixture();
     meta.insert("format_version".into(), "2".into());
     let err = err_of(&write(dir.path(), "v2.safetensors", &t, &meta));
-    assert!(err.contains("\"2\"") && err.contains("reads: 1") && err.contains("v2.safetensors"), "{err}");
+    assert!(
+        err.contains("\"2\"") && err.contains("reads: 1") && err.contains("v2.safetensors"),
+        "{err}"
+    );
 
     let (t, _) = read_fixture();
     let err = err_of(&write(dir.path(), "nometa.safetensors", &t, &HashMap::new()));
@@ -175,7 +211,10 @@ fn truncated_file_is_an_error_naming_it() {
     let path = dir.path().join("truncated.safetensors");
     std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("write");
     let err = err_of(&path);
-    assert!(err.contains("truncated.safetensors") && err.contains("not a valid safetensors"), "{err}");
+    assert!(
+        err.contains("truncated.safetensors") && err.contains("not a valid safetensors"),
+        "{err}"
+    );
     let path = dir.path().join("text.safetensors");
     std::fs::write(&path, "this is not a model").expect("write");
     let err = err_of(&path);
@@ -204,14 +243,29 @@ fn f16_model_loads_and_runs() {
     let p = e32.clone().insert_axis(ndarray::Axis(0));
     let y16 = mdm16.forward(x.view(), 500, p.view()).expect("f16 denoiser");
     let y32 = mdm32.forward(x.view(), 500, p.view()).expect("f32 denoiser");
-    let (de, dy) = (diff(e16.as_slice().expect("std"), e32.as_slice().expect("std")), diff(
-        y16.as_slice().expect("std"),
-        y32.as_slice().expect("std"),
-    ));
-    eprintln!("f16 vs f32 weights: embedding rel L2 {:.3e}, x0 rel L2 {:.3e}", de.rel_l2, dy.rel_l2);
+    let (de, dy) = (
+        diff(e16.as_slice().expect("std"), e32.as_slice().expect("std")),
+        diff(y16.as_slice().expect("std"), y32.as_slice().expect("std")),
+    );
+    eprintln!(
+        "f16 vs f32 weights: embedding rel L2 {:.3e}, x0 rel L2 {:.3e}",
+        de.rel_l2, dy.rel_l2
+    );
     // rel L2 <= 1e-2: weights rounded to f16 (11-bit mantissa, ~5e-4 relative each); a sanity
     // check that the conversion is right, not a parity bar.
-    assert_rel_l2("f16 embedding", e16.as_slice().expect("std"), e32.as_slice().expect("std"), &[16], 1e-2);
-    assert_rel_l2("f16 x0", y16.as_slice().expect("std"), y32.as_slice().expect("std"), &[6 * 129], 1e-2);
+    assert_rel_l2(
+        "f16 embedding",
+        e16.as_slice().expect("std"),
+        e32.as_slice().expect("std"),
+        &[16],
+        1e-2,
+    );
+    assert_rel_l2(
+        "f16 x0",
+        y16.as_slice().expect("std"),
+        y32.as_slice().expect("std"),
+        &[6 * 129],
+        1e-2,
+    );
     let _: Array1<f32> = e16;
 }
