@@ -48,27 +48,20 @@ impl Model {
     /// the metadata).
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
+        // Errors of the loader and config already name the file.
         let file = WeightsFile::open(path)?;
-        let in_file = |e: Error| match e {
-            Error::Weights(m) => Error::Weights(format!("{}: {m}", path.display())),
-            Error::Config(m) => Error::Config(format!("{}: {m}", path.display())),
-            other => other,
-        };
-        let meta = file
-            .metadata()
-            .ok_or_else(|| Error::Config(format!("{}: no __metadata__ (not an s2m model file)", path.display())))?;
-        let config = ModelConfig::from_metadata(meta).map_err(in_file)?;
+        let config = ModelConfig::from_weights(&file)?;
         let root = file.root();
-        let prosody_encoder = EcapaTdnn::load(&root.pp("prosody_encoder"), &config.prosody_encoder).map_err(in_file)?;
-        let denoiser = Mdm::load(&root.pp("denoiser"), &config.denoiser).map_err(in_file)?;
+        let prosody_encoder = EcapaTdnn::load(&root.pp("prosody_encoder"), &config.prosody_encoder)?;
+        let denoiser = Mdm::load(&root.pp("denoiser"), &config.denoiser)?;
         let nmel = config.audio.fbank.num_mel_bins;
         let dim = config.motion.dim;
-        let gcmvn_mean = root.get1("gcmvn_mean", nmel).map_err(in_file)?;
-        let gcmvn_std = root.get1("gcmvn_std", nmel).map_err(in_file)?;
-        let motion_mean = root.get1("motion_mean", dim).map_err(in_file)?;
-        let motion_std = root.get1("motion_std", dim).map_err(in_file)?;
+        let gcmvn_mean = root.get1("gcmvn_mean", nmel)?;
+        let gcmvn_std = root.get1("gcmvn_std", nmel)?;
+        let motion_mean = root.get1("motion_mean", dim)?;
+        let motion_std = root.get1("motion_std", dim)?;
         let n_params = file.n_params();
-        file.finish().map_err(in_file)?;
+        file.finish()?;
         Ok(Self {
             config,
             prosody_encoder,

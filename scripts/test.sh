@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The one test command (README "Test"): installs what the tests need on a Debian 12 machine,
+# then runs every check. Idempotent; re-running reuses the venv and target/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+step() { printf '\n=== %s ===\n' "$*"; }
+
+step "system packages (lavapipe for the GPU tests)"
+need=()
+for p in mesa-vulkan-drivers libvulkan1 python3-venv; do
+  dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
+done
+if [ ${#need[@]} -gt 0 ]; then
+  sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${need[@]}"
+fi
+
+step "python venv (.venv) with the pinned reference stack"
+[ -x .venv/bin/python ] || python3 -m venv .venv
+.venv/bin/pip install -q -e 'weights-export[test]'
+
+step "rust components"
+rustup component add rustfmt clippy >/dev/null 2>&1 || true
+cargo --version
+
+step "formatting"
+cargo fmt --all --check
+
+step "python reference tests"
+.venv/bin/python -m pytest -q weights-export/tests
+
+step "clippy"
+cargo clippy --workspace --all-targets -- -D warnings
+
+step "rust tests (GPU tests on lavapipe, required)"
+S2M_REQUIRE_GPU=1 cargo test --workspace
+
+step "benches compile"
+cargo bench --workspace --no-run
+
+step "docs"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
+
+printf '\nall checks passed\n'
