@@ -42,6 +42,9 @@ def test_documented_keys_present():
     for clip in ("f8", "f40"):
         for k in ("input", "blocks.0", "blocks.3", "mfa", "asp", "asp_norm", "fc", "embedding"):
             assert f"{clip}.{k}" in ec
+        for k in ("blocks.0", "blocks.1", "blocks.2", "blocks.3", "mfa", "asp", "asp_norm", "fc",
+                  "embedding"):
+            assert f"{clip}_f64.{k}" in ec, f"{clip}_f64.{k}"
     assert {"frontend.wave", "frontend.fbank", "frontend.embedding"} <= ec
     fb = keys("fbank.safetensors")
     for case in ("chirp", "noise_burst", "silence", "clipping", "odd_length"):
@@ -52,6 +55,28 @@ def test_documented_keys_present():
     sc = keys("schedule.safetensors")
     assert len(sc) == 50 and all(re.match(r"^(t1000|ddim10|ddim50|sec25|sec10_15)\.", k) for k in sc)
     sa = keys("samples.safetensors")
-    for run in ("ddpm1000", "ddim50_eta0", "ddim50_eta0.5"):
+    for run in ("ddpm1000", "ddim50_eta0", "ddim50_eta0.5", "ddpm50"):
         assert {f"{run}.seed", f"{run}.prosody", f"{run}.x0", f"{run}.motion"} <= sa
     assert {"noise.seed", "noise.head", "ddim10_injected.noise", "cli.wave"} <= sa
+
+
+def test_ecapa_float64_reruns():
+    from safetensors.torch import load_file
+
+    ec = load_file(str(FIXTURES / "ecapa.safetensors"))
+    for clip in ("f8", "f40"):
+        for k in ("blocks.0", "blocks.3", "mfa", "asp_norm", "embedding"):
+            a, b = ec[f"{clip}.{k}"], ec[f"{clip}_f64.{k}"]
+            assert b.dtype.is_floating_point and b.element_size() == 8, f"{clip}_f64.{k} not float64"
+            assert a.shape == b.shape
+            # float32 PyTorch vs its float64 rerun: 1.9e-5 at worst (f40 frame 21)
+            assert (a.double() - b).abs().max() < 5e-5, f"{clip}.{k}"
+
+
+def test_ddpm50_run():
+    from safetensors.torch import load_file
+
+    sa = load_file(str(FIXTURES / "samples.safetensors"))
+    assert sa["ddpm50.seed"].tolist() == [10]
+    assert sa["ddpm50.x0"].shape == (12, 129) and sa["ddpm50.motion"].shape == (12, 129)
+    assert abs(float(sa["ddpm50.prosody"].norm()) - 1.0) < 1e-6

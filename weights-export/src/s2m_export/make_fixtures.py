@@ -6,6 +6,7 @@ fixed provenance date, single-threaded torch, audio synthesised here.
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -23,7 +24,8 @@ MODEL_SEED = 0
 N_FRAMES = 12
 GUIDANCE = 2.5
 NOISE_SEED = 1234
-RUN_SEEDS = {"ddpm1000": 7, "ddim50_eta0": 8, "ddim50_eta0.5": 9}
+RUN_SEEDS = {"ddpm1000": 7, "ddim50_eta0": 8, "ddim50_eta0.5": 9, "ddpm50": 10}
+DDPM50_PROSODY_SEED = 43  # own torch.Generator, so the earlier runs' prosody draws are unchanged
 INJECTED_SEED = 2024  # torch.Generator seed for ddim10_injected.noise
 CLI_SEED = 42
 DENOISER_T = 417
@@ -117,6 +119,7 @@ def make_fbank(model: S2MModel) -> dict[str, Tensor]:
 def make_ecapa(model: S2MModel) -> dict[str, Tensor]:
     out: dict[str, Tensor] = {}
     enc = model.prosody_encoder
+    enc64 = copy.deepcopy(enc).double()
     for clip, frames, seed in (("f8", 8, 21), ("f40", 40, 22)):
         n = 400 + (frames - 1) * 160
         fb = audio.fbank(torch.from_numpy(_f32(_speechlike(n, 16000, seed, f0=110 + seed))))
@@ -126,9 +129,19 @@ def make_ecapa(model: S2MModel) -> dict[str, Tensor]:
         with torch.no_grad():
             emb = enc(x.unsqueeze(0), capture=cap)
         out[f"{clip}.input"] = x
-        for k in [f"blocks.{i}" for i in range(len(enc.blocks))] + ["mfa", "asp", "asp_norm", "fc"]:
+        keys = [f"blocks.{i}" for i in range(len(enc.blocks))] + ["mfa", "asp", "asp_norm", "fc"]
+        for k in keys:
             out[f"{clip}.{k}"] = cap[k][0]
         out[f"{clip}.embedding"] = emb[0]
+        # float64 rerun: the same weights and the same (float32) input, both cast to float64. The
+        # float32 intermediates of some frames are ill-conditioned (LayerNorm of a near-constant
+        # frame), so the Rust golden test compares against these where they exist.
+        cap64: dict[str, Tensor] = {}
+        with torch.no_grad():
+            emb64 = enc64(x.double().unsqueeze(0), capture=cap64)
+        for k in keys:
+            out[f"{clip}_f64.{k}"] = cap64[k][0]
+        out[f"{clip}_f64.embedding"] = emb64[0]
     sr = 22050
     wave = _f32(_speechlike(9001, sr, 23, f0=190.0))
     fb = audio.frontend(wave, sr)
@@ -202,6 +215,8 @@ RUNS = {
     "ddim50_eta0": ("ddim50", "ddim", 0.0),
     "ddim50_eta0.5": ("ddim50", "ddim", 0.5),
 }
+# Run after the others, with its own prosody generator (keeps the earlier keys unchanged).
+LATE_RUNS = {"ddpm50": ("50", "ddpm", 0.0)}
 
 
 def make_samples(model: S2MModel) -> dict[str, Tensor]:
@@ -246,6 +261,17 @@ def make_samples(model: S2MModel) -> dict[str, Tensor]:
         x0 = run_sampler(model, emb, nz, spacing, sampler, eta)
         out[f"cli.{run}.x0"] = x0
         out[f"cli.{run}.motion"] = x0 * model.motion_std + model.motion_mean
+    pg = torch.Generator().manual_seed(DDPM50_PROSODY_SEED)
+    for run, (spacing, sampler, eta) in LATE_RUNS.items():
+        seed = RUN_SEEDS[run]
+        prosody = _unit(pg, e)
+        steps = diffusion.Schedule.make(spacing).num_steps
+        nz = diffusion.portable_sample_noise(seed, steps, N_FRAMES, dim)
+        x0 = run_sampler(model, prosody, nz, spacing, sampler, eta)
+        out[f"{run}.seed"] = torch.tensor([seed], dtype=torch.int64)
+        out[f"{run}.prosody"] = prosody
+        out[f"{run}.x0"] = x0
+        out[f"{run}.motion"] = x0 * model.motion_std + model.motion_mean
     return out
 
 
