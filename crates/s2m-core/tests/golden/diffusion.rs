@@ -245,3 +245,9 @@ fn sample_ddim10_injected() {
         true,
     );
 }
+
+#[test]
+fn sample_ddpm50() {
+    // DDPM respaced by one section of 50 (SPEC §9 lists DDPM-50).
+    check_run("ddpm50", Spacing::Sections(vec![50]), SamplerKind::Ddpm, false);
+}

@@ -27,7 +27,7 @@ fn check(name: &str, actual: &[f32], fx: &WeightsFile, key: &str) {
     assert_close(name, actual, exp, expected.shape(), TOL);
 }
 
-/// Against a float64 rerun of the reference (`{clip}_f64.{k}`, when the fixture has it).
+/// Against the float64 rerun of the reference (`{clip}_f64.{k}`).
 fn check_f64(name: &str, actual: &[f32], fx: &WeightsFile, key: &str) {
     let expected = fx.root().get_f64(key).expect(key);
     let exp: Vec<f32> = expected.iter().map(|&v| v as f32).collect();
@@ -41,8 +41,8 @@ fn check_f64(name: &str, actual: &[f32], fx: &WeightsFile, key: &str) {
 /// a float64 run of the same module (frame 21 is ill-conditioned: a LayerNorm over a near-constant
 /// frame), so they cannot serve as a 1e-5 oracle. Measured (float64 reference, same weights and
 /// input): torch f32 off by 1.69e-5 / 1.86e-5 / 1.14e-5; ours off by 1.65e-6 / 1.54e-6 / 1.68e-6.
-/// They are checked against `f40_f64.{k}` when the fixture carries it, and against the float32
-/// values in the ignored test below.
+/// So these are checked against the float64 rerun `f40_f64.{k}` only; every other intermediate
+/// is checked against both.
 const ILL_CONDITIONED: &[&str] = &["f40.blocks.2", "f40.blocks.3", "f40.mfa"];
 
 fn trace_value<'a>(tr: &'a s2m_core::ecapa_tdnn::EcapaTrace, k: &str) -> &'a [f32] {
@@ -86,37 +86,14 @@ fn ecapa_intermediates_match_pytorch() {
         for k in KEYS {
             let key = format!("{clip}.{k}");
             let f64_key = format!("{clip}_f64.{k}");
-            if fx.root().contains(&f64_key) {
-                check_f64(&key, trace_value(&tr, k), &fx, &f64_key);
-            }
+            check_f64(&key, trace_value(&tr, k), &fx, &f64_key);
             if ILL_CONDITIONED.contains(&key.as_str()) {
-                eprintln!("ecapa {key}: float32 reference ill-conditioned; see ecapa_f40_float32_ill_conditioned");
                 continue;
             }
             check(&key, trace_value(&tr, k), &fx, &key);
         }
         let plain = enc.forward(input.view()).expect("forward");
         assert_eq!(plain, tr.embedding, "forward and forward_traced agree bit for bit");
-    }
-}
-
-/// The f40 intermediates listed in [`ILL_CONDITIONED`] against the float32 fixture at the SPEC
-/// bar. Fails by 1.7e-5 because the float32 reference is that far from exact (see above).
-#[test]
-#[ignore = "float32 fixture is 1.9e-5 from its own float64 rerun at f40 frame 21; needs f40_f64.* keys"]
-fn ecapa_f40_float32_ill_conditioned() {
-    let (model, fx) = load();
-    let cfg = ModelConfig::from_weights(&model).expect("config");
-    let enc = EcapaTdnn::load(&model.root().pp("prosody_encoder"), &cfg.prosody_encoder).expect("load encoder");
-    let input = fx
-        .root()
-        .get_any("f40.input")
-        .expect("input")
-        .into_dimensionality::<Ix2>()
-        .expect("2-D");
-    let tr = enc.forward_traced(input.view()).expect("forward");
-    for key in ILL_CONDITIONED {
-        check(key, trace_value(&tr, key.trim_start_matches("f40.")), &fx, key);
     }
 }
 
