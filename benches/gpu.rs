@@ -1,1 +1,81 @@
-fn main() {}
+//! GPU benches: the denoiser forward and one guided step (forward over 2B sequences + CFG +
+//! DDPM/DDIM update), tiny and paper configurations, batch 2.
+//!
+//! Each iteration submits and WAITS for the device inside the timed region (`iter_custom`).
+//! Skips with a message when no hardware adapter exists; `S2M_ALLOW_SOFTWARE=1` allows
+//! lavapipe & co. (there the paper configuration is skipped unless `S2M_BENCH_PAPER=1`: one
+//! guided step is ~46 GFLOP, about a minute on a software rasterizer).
+//!
+//! `cargo bench --bench gpu`
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use criterion::Criterion;
+use s2m_gpu::testing::{paper_config, random_mdm, tiny_config};
+use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, Shape};
+
+fn flag(name: &str) -> bool {
+    std::env::var(name).as_deref() == Ok("1")
+}
+
+fn main() {
+    let policy = if flag("S2M_ALLOW_SOFTWARE") {
+        AdapterPolicy::AllowSoftware
+    } else {
+        AdapterPolicy::HardwareOnly
+    };
+    let ctx = match GpuContext::new(policy) {
+        Ok(c) => Arc::new(c),
+        Err(e) => {
+            println!("gpu benches skipped: {e} (set S2M_ALLOW_SOFTWARE=1 to run on a software adapter)");
+            return;
+        }
+    };
+    let info = ctx.adapter_info();
+    println!(
+        "gpu benches on {} ({:?}, {:?})",
+        info.name, info.device_type, info.backend
+    );
+    let mut c = Criterion::default()
+        .configure_from_args()
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(5));
+    let (batch, t) = (2usize, 500usize);
+    for (name, cfg, frames) in [("tiny", tiny_config(), 64usize), ("paper", paper_config(), 300)] {
+        if name == "paper" && ctx.is_software() && !flag("S2M_BENCH_PAPER") {
+            println!("gpu/paper skipped on a software adapter (set S2M_BENCH_PAPER=1 to run it)");
+            continue;
+        }
+        let mdm = random_mdm(cfg, 1);
+        let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).expect("upload");
+        den.ensure(Shape {
+            batch,
+            seqs: batch,
+            frames,
+        })
+        .expect("workspace");
+        c.bench_function(&format!("gpu/{name}/forward_b{batch}_n{frames}"), |b| {
+            b.iter_custom(|iters| {
+                let t0 = Instant::now();
+                for _ in 0..iters {
+                    den.run_resident(t, false).expect("forward");
+                }
+                t0.elapsed()
+            })
+        });
+        drop(den);
+        let mut sampler = GpuSampler::new(Arc::clone(&ctx), &mdm).expect("upload");
+        sampler.bench_step(batch, frames, t).expect("warm-up");
+        c.bench_function(&format!("gpu/{name}/guided_step_b{batch}_n{frames}"), |b| {
+            b.iter_custom(|iters| {
+                let t0 = Instant::now();
+                for _ in 0..iters {
+                    sampler.bench_step(batch, frames, t).expect("step");
+                }
+                t0.elapsed()
+            })
+        });
+    }
+    c.final_summary();
+}

@@ -1,0 +1,526 @@
+//! The denoiser forward on the device: preallocated activations and the recorded list of
+//! kernel launches ([`Plan`]) replayed for every call.
+//!
+//! Buffer layout (all f32, row-major; `seqs` sequences of `len = frames + 1` rows, rows =
+//! seqs·len; the first `batch` sequences are conditional, the rest — when guided — the
+//! unconditional copies, which share x_t):
+//!
+//! | buffer | shape | written by |
+//! |---|---|---|
+//! | `x` | `[batch, frames, 129]` | host (x_T / forward input), then the step kernel in place |
+//! | `prosody` | `[seqs, E]` | host, once per call (zero rows = null condition) |
+//! | `z` | `[batch, frames, 129]` | host, once per step (portable noise) |
+//! | `step_params` | uniform `StepParams` | host, once per step |
+//! | `pe_t` | `[d]` | GPU copy of `pe[t]` at the start of each forward |
+//! | `pose` | `[batch·frames, d]` | poseEmbedding(x) |
+//! | `t_hidden`, `temb` | `[d]` | time_embed.0 + SiLU, time_embed.2 |
+//! | `pemb` | `[seqs, d]` | embed_prosody(prosody) |
+//! | `h` | `[rows, d]` | embed kernel, then the residual stream (LayerNorm in place) |
+//! | `qkv` | `[rows, 3d]` | in_proj |
+//! | `attn` | `[rows, d]` | attention |
+//! | `tmp` | `[rows, d]` | out_proj / linear2 (the sub-layer output added by LayerNorm) |
+//! | `ff` | `[rows, ff]` | linear1 + GELU |
+//! | `x0` | `[rows, 129]` | poseFinal on every row (the condition-token rows are ignored) |
+
+use std::sync::Arc;
+
+use ndarray::{Array3, ArrayView2, ArrayView3};
+use s2m_core::mdm::Mdm;
+
+use crate::kernels::{
+    Act, AttentionParams, Dispatch, EmbedParams, FLAT_WG, Kernel, LayerNormParams, MatmulParams, StepParams,
+    flat_groups, matmul_groups,
+};
+use crate::weights::{GpuLayerNorm, GpuLinear, GpuMdm};
+use crate::{Error, GpuContext, Result};
+
+/// The shape a workspace is planned for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shape {
+    /// B, samples (distinct x_t).
+    pub batch: usize,
+    /// Sequences through the transformer: B, or 2B with the unconditional copies.
+    pub seqs: usize,
+    /// N, motion frames per sample.
+    pub frames: usize,
+}
+
+impl Shape {
+    /// Rows through the transformer, seqs·(N+1).
+    pub fn rows(&self) -> usize {
+        self.seqs * (self.frames + 1)
+    }
+}
+
+/// Element counts of every activation buffer for a shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Sizes {
+    x: usize,
+    prosody: usize,
+    pose: usize,
+    pemb: usize,
+    h: usize,
+    qkv: usize,
+    ff: usize,
+    x0: usize,
+}
+
+impl Sizes {
+    fn of(m: &GpuMdm, s: Shape) -> Self {
+        let (d, dim, rows) = (m.cfg.latent_dim, m.cfg.motion_dim, s.rows());
+        Self {
+            x: s.batch * s.frames * dim,
+            prosody: s.seqs * m.cfg.prosody_dim,
+            pose: s.batch * s.frames * d,
+            pemb: s.seqs * d,
+            h: rows * d,
+            qkv: rows * 3 * d,
+            ff: rows * m.cfg.ff_size,
+            x0: rows * dim,
+        }
+    }
+
+    fn fits(&self, cap: &Sizes) -> bool {
+        self.x <= cap.x
+            && self.prosody <= cap.prosody
+            && self.pose <= cap.pose
+            && self.pemb <= cap.pemb
+            && self.h <= cap.h
+            && self.qkv <= cap.qkv
+            && self.ff <= cap.ff
+            && self.x0 <= cap.x0
+    }
+
+    fn max(&self, o: &Sizes) -> Sizes {
+        Sizes {
+            x: self.x.max(o.x),
+            prosody: self.prosody.max(o.prosody),
+            pose: self.pose.max(o.pose),
+            pemb: self.pemb.max(o.pemb),
+            h: self.h.max(o.h),
+            qkv: self.qkv.max(o.qkv),
+            ff: self.ff.max(o.ff),
+            x0: self.x0.max(o.x0),
+        }
+    }
+}
+
+/// Preallocated activation buffers (see the module table).
+#[derive(Debug)]
+pub struct Buffers {
+    cap: Sizes,
+    pub x: wgpu::Buffer,
+    pub prosody: wgpu::Buffer,
+    pub z: wgpu::Buffer,
+    pub step_params: wgpu::Buffer,
+    pub pe_t: wgpu::Buffer,
+    pub pose: wgpu::Buffer,
+    pub t_hidden: wgpu::Buffer,
+    pub temb: wgpu::Buffer,
+    pub pemb: wgpu::Buffer,
+    pub h: wgpu::Buffer,
+    pub qkv: wgpu::Buffer,
+    pub attn: wgpu::Buffer,
+    pub tmp: wgpu::Buffer,
+    pub ff: wgpu::Buffer,
+    pub x0: wgpu::Buffer,
+}
+
+impl Buffers {
+    fn new(ctx: &GpuContext, m: &GpuMdm, cap: Sizes) -> Self {
+        let d = m.cfg.latent_dim;
+        let z = |label: &str, n: usize| ctx.storage_zeroed(label, n);
+        Self {
+            x: z("x", cap.x),
+            prosody: z("prosody", cap.prosody),
+            z: z("z", cap.x),
+            step_params: ctx.uniform("step params", &StepParams::default()),
+            pe_t: z("pe[t]", d),
+            pose: z("pose", cap.pose),
+            t_hidden: z("time hidden", d),
+            temb: z("time emb", d),
+            pemb: z("prosody emb", cap.pemb),
+            h: z("h", cap.h),
+            qkv: z("qkv", cap.qkv),
+            attn: z("attn", cap.h),
+            tmp: z("tmp", cap.h),
+            ff: z("ff", cap.ff),
+            x0: z("x0", cap.x0),
+            cap,
+        }
+    }
+}
+
+/// The recorded launches for one shape: the forward, then (last) the CFG + step update.
+#[derive(Debug)]
+pub struct Plan {
+    pub shape: Shape,
+    pub dispatches: Vec<Dispatch>,
+    /// Number of leading dispatches that make up the denoiser forward.
+    pub forward_len: usize,
+    /// FLOPs of one forward (2 per multiply-add, matmuls and attention).
+    pub forward_flops: f64,
+    /// Per-launch labels and FLOPs, parallel to `dispatches` (for the report).
+    pub costs: Vec<(&'static str, f64)>,
+    _uniforms: Vec<wgpu::Buffer>,
+}
+
+struct Builder<'a> {
+    ctx: &'a GpuContext,
+    dispatches: Vec<Dispatch>,
+    costs: Vec<(&'static str, f64)>,
+    uniforms: Vec<wgpu::Buffer>,
+}
+
+impl Builder<'_> {
+    fn push<T: bytemuck::Pod>(
+        &mut self,
+        label: &'static str,
+        flops: f64,
+        kernel: Kernel,
+        params: &T,
+        storages: &[&wgpu::Buffer],
+        groups: [u32; 3],
+    ) {
+        let u = self.ctx.uniform(label, params);
+        let bind_group = self.ctx.kernels().bind(self.ctx.device(), kernel, &u, storages);
+        self.uniforms.push(u);
+        self.dispatches.push(Dispatch {
+            kernel,
+            bind_group,
+            groups,
+        });
+        self.costs.push((label, flops));
+    }
+
+    fn linear(&mut self, label: &'static str, x: &wgpu::Buffer, l: &GpuLinear, y: &wgpu::Buffer, m: usize, act: Act) {
+        let p = MatmulParams {
+            m: m as u32,
+            n: l.out_dim as u32,
+            k: l.in_dim as u32,
+            _pad: 0,
+        };
+        let flops = 2.0 * (m * l.in_dim * l.out_dim) as f64;
+        self.push(
+            label,
+            flops,
+            Kernel::Matmul(act),
+            &p,
+            &[x, &l.w, &l.b, y],
+            matmul_groups(m, l.out_dim),
+        );
+    }
+
+    fn layer_norm(
+        &mut self,
+        label: &'static str,
+        a: &wgpu::Buffer,
+        r: &wgpu::Buffer,
+        n: &GpuLayerNorm,
+        rows: usize,
+        d: usize,
+    ) {
+        let p = LayerNormParams {
+            rows: rows as u32,
+            d: d as u32,
+            eps: n.eps,
+            _pad: 0,
+        };
+        let groups = flat_groups(rows, 1);
+        self.push(label, 0.0, Kernel::LayerNorm, &p, &[a, r, &n.gamma, &n.beta], groups);
+    }
+}
+
+/// Record the forward (and step) launches of `m` for `shape` over `b`.
+fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result<Plan> {
+    let cfg = &m.cfg;
+    let (d, heads, hd) = (cfg.latent_dim, cfg.num_heads, m.head_dim());
+    let len = shape.frames + 1;
+    let rows = shape.rows();
+    let limit = ctx.device().limits().max_compute_workgroups_per_dimension as usize;
+    if len > limit || shape.seqs > limit || heads > limit {
+        return Err(Error::Unsupported(format!(
+            "attention grid ({len}, {heads}, {}) exceeds max_compute_workgroups_per_dimension {limit}",
+            shape.seqs
+        )));
+    }
+    let mut bl = Builder {
+        ctx,
+        dispatches: Vec::new(),
+        costs: Vec::new(),
+        uniforms: Vec::new(),
+    };
+    bl.linear(
+        "poseEmbedding",
+        &b.x,
+        &m.pose_embedding,
+        &b.pose,
+        shape.batch * shape.frames,
+        Act::None,
+    );
+    bl.linear("time_embed.0+silu", &b.pe_t, &m.time_embed_0, &b.t_hidden, 1, Act::Silu);
+    bl.linear("time_embed.2", &b.t_hidden, &m.time_embed_2, &b.temb, 1, Act::None);
+    bl.linear(
+        "embed_prosody",
+        &b.prosody,
+        &m.embed_prosody,
+        &b.pemb,
+        shape.seqs,
+        Act::None,
+    );
+    let ep = EmbedParams {
+        seqs: shape.seqs as u32,
+        batch: shape.batch as u32,
+        frames: shape.frames as u32,
+        d: d as u32,
+    };
+    bl.push(
+        "embed+pe",
+        0.0,
+        Kernel::Embed,
+        &ep,
+        &[&b.pose, &b.temb, &b.pemb, &m.pe, &b.h],
+        flat_groups(rows * d, FLAT_WG),
+    );
+    for l in &m.layers {
+        bl.linear("in_proj", &b.h, &l.in_proj, &b.qkv, rows, Act::None);
+        let ap = AttentionParams {
+            seqs: shape.seqs as u32,
+            len: len as u32,
+            heads: heads as u32,
+            head_dim: hd as u32,
+            scale: 1.0 / (hd as f32).sqrt(), // exactly ops::attention's f32 scale
+            ..Default::default()
+        };
+        let aflops = 4.0 * (shape.seqs * heads * len * len * hd) as f64;
+        bl.push(
+            "attention",
+            aflops,
+            Kernel::Attention,
+            &ap,
+            &[&b.qkv, &b.attn],
+            [len as u32, heads as u32, shape.seqs as u32],
+        );
+        bl.linear("out_proj", &b.attn, &l.out_proj, &b.tmp, rows, Act::None);
+        bl.layer_norm("norm1(+res)", &b.h, &b.tmp, &l.norm1, rows, d);
+        bl.linear("linear1+gelu", &b.h, &l.linear1, &b.ff, rows, Act::Gelu);
+        bl.linear("linear2", &b.ff, &l.linear2, &b.tmp, rows, Act::None);
+        bl.layer_norm("norm2(+res)", &b.h, &b.tmp, &l.norm2, rows, d);
+    }
+    bl.linear("poseFinal", &b.h, &m.pose_final, &b.x0, rows, Act::None);
+    let forward_len = bl.dispatches.len();
+    let forward_flops = bl.costs.iter().map(|c| c.1).sum();
+    // The step launch reads the (host-written) step uniform directly.
+    let elems = shape.batch * shape.frames * cfg.motion_dim;
+    let bind_group = ctx
+        .kernels()
+        .bind(ctx.device(), Kernel::Step, &b.step_params, &[&b.x0, &b.z, &b.x]);
+    bl.dispatches.push(Dispatch {
+        kernel: Kernel::Step,
+        bind_group,
+        groups: flat_groups(elems, FLAT_WG),
+    });
+    bl.costs.push(("cfg+step", 0.0));
+    Ok(Plan {
+        shape,
+        dispatches: bl.dispatches,
+        forward_len,
+        forward_flops,
+        costs: bl.costs,
+        _uniforms: bl.uniforms,
+    })
+}
+
+/// Activations + plan for one shape (buffers reused while later shapes fit).
+#[derive(Debug)]
+pub struct Workspace {
+    pub buffers: Buffers,
+    pub plan: Plan,
+}
+
+/// The denoiser on the device: resident weights, a reusable workspace.
+#[derive(Debug)]
+pub struct GpuDenoiser {
+    ctx: Arc<GpuContext>,
+    model: GpuMdm,
+    ws: Option<Workspace>,
+}
+
+impl GpuDenoiser {
+    /// Upload `mdm`'s weights once.
+    pub fn new(ctx: Arc<GpuContext>, mdm: &Mdm) -> Result<Self> {
+        let model = GpuMdm::upload(&ctx, mdm)?;
+        log::info!(
+            "s2m-gpu: denoiser uploaded ({:.1} MB: d {}, {} layers, {} heads)",
+            model.bytes as f64 / 1e6,
+            model.cfg.latent_dim,
+            model.cfg.num_layers,
+            model.cfg.num_heads
+        );
+        Ok(Self { ctx, model, ws: None })
+    }
+
+    /// The context.
+    pub fn context(&self) -> &Arc<GpuContext> {
+        &self.ctx
+    }
+
+    /// The resident model.
+    pub fn model(&self) -> &GpuMdm {
+        &self.model
+    }
+
+    /// The current workspace (after a call).
+    pub fn workspace(&self) -> Option<&Workspace> {
+        self.ws.as_ref()
+    }
+
+    /// Make the workspace fit `shape`: nothing if it is already planned for it, a new plan over
+    /// the same buffers if they are large enough, new buffers only when the shape grows.
+    pub fn ensure(&mut self, shape: Shape) -> Result<&Workspace> {
+        if shape.batch == 0 || shape.frames == 0 || shape.seqs < shape.batch {
+            return Err(Error::InvalidArgument(format!("workspace shape {shape:?}")));
+        }
+        if shape.frames + 1 > self.model.pe_rows {
+            return Err(Error::InvalidArgument(format!(
+                "{} frames: the pe table has {} rows (max_len), so at most {} frames",
+                shape.frames,
+                self.model.pe_rows,
+                self.model.pe_rows - 1
+            )));
+        }
+        let need = Sizes::of(&self.model, shape);
+        let max_binding = self.ctx.device().limits().max_storage_buffer_binding_size;
+        if (need.qkv.max(need.ff) as u64) * 4 > max_binding {
+            return Err(Error::Unsupported(format!(
+                "activations of {} bytes exceed max_storage_buffer_binding_size {max_binding} (batch {} × {} frames)",
+                need.qkv.max(need.ff) * 4,
+                shape.batch,
+                shape.frames
+            )));
+        }
+        let ctx = Arc::clone(&self.ctx);
+        let model = &self.model;
+        let ws = match self.ws.take() {
+            Some(ws) if ws.plan.shape == shape => ws,
+            Some(ws) if need.fits(&ws.buffers.cap) => {
+                let plan = ctx.scoped("planning the forward", || build_plan(&ctx, model, &ws.buffers, shape))??;
+                Workspace {
+                    buffers: ws.buffers,
+                    plan,
+                }
+            }
+            old => {
+                let cap = old.map_or(need, |w| need.max(&w.buffers.cap));
+                log::debug!("s2m-gpu: allocating activations for {shape:?}");
+                ctx.scoped("allocating activations", || -> Result<Workspace> {
+                    let buffers = Buffers::new(&ctx, model, cap);
+                    let plan = build_plan(&ctx, model, &buffers, shape)?;
+                    Ok(Workspace { buffers, plan })
+                })??
+            }
+        };
+        Ok(self.ws.insert(ws))
+    }
+
+    /// Record one forward at original timestep `t` (copy `pe[t]`, then the forward launches,
+    /// plus the step launch when `with_step`) into `encoder`.
+    pub fn encode(&self, encoder: &mut wgpu::CommandEncoder, t: usize, with_step: bool) -> Result<()> {
+        let ws = self
+            .ws
+            .as_ref()
+            .ok_or_else(|| Error::InvalidArgument("encode before ensure".into()))?;
+        if t >= self.model.pe_rows {
+            return Err(Error::InvalidArgument(format!(
+                "timestep {t} outside the pe table ({} rows)",
+                self.model.pe_rows
+            )));
+        }
+        let d = self.model.cfg.latent_dim as u64;
+        encoder.copy_buffer_to_buffer(&self.model.pe, t as u64 * d * 4, &ws.buffers.pe_t, 0, d * 4);
+        let n = if with_step {
+            ws.plan.dispatches.len()
+        } else {
+            ws.plan.forward_len
+        };
+        self.ctx.kernels().encode(encoder, &ws.plan.dispatches[..n]);
+        Ok(())
+    }
+
+    /// Write the forward inputs: `x [batch, N, 129]` and the sequences' prosody rows.
+    pub fn write_inputs(&self, x: &[f32], prosody: &[f32]) -> Result<()> {
+        let ws = self
+            .ws
+            .as_ref()
+            .ok_or_else(|| Error::InvalidArgument("write before ensure".into()))?;
+        let q = self.ctx.queue();
+        q.write_buffer(&ws.buffers.x, 0, bytemuck::cast_slice(x));
+        q.write_buffer(&ws.buffers.prosody, 0, bytemuck::cast_slice(prosody));
+        Ok(())
+    }
+
+    /// x0̂ = denoiser(x_t, t, prosody) for `x_t [B, N, 129]`, `prosody [B, E]` (B sequences,
+    /// no CFG duplication): the same contract as [`Mdm::forward`].
+    pub fn forward(&mut self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
+        let (b, n, dim) = x_t.dim();
+        let cfg = &self.model.cfg;
+        if dim != cfg.motion_dim || prosody.dim() != (b, cfg.prosody_dim) {
+            return Err(Error::InvalidArgument(format!(
+                "denoiser: x_t {:?} / prosody {:?}, expected [B, N, {}] / [B, {}]",
+                x_t.shape(),
+                prosody.shape(),
+                cfg.motion_dim,
+                cfg.prosody_dim
+            )));
+        }
+        if !x_t.iter().chain(prosody.iter()).all(|v| v.is_finite()) {
+            return Err(Error::Core(s2m_core::Error::NonFinite("denoiser input".into())));
+        }
+        let shape = Shape {
+            batch: b,
+            seqs: b,
+            frames: n,
+        };
+        self.ensure(shape)?;
+        let x: Vec<f32> = x_t.iter().copied().collect();
+        let p: Vec<f32> = prosody.iter().copied().collect();
+        self.write_inputs(&x, &p)?;
+        self.ctx.scoped("denoiser forward", || -> Result<()> {
+            let mut enc = self
+                .ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("forward") });
+            self.encode(&mut enc, t, false)?;
+            self.ctx.submit(enc.finish());
+            Ok(())
+        })??;
+        let ws = self
+            .ws
+            .as_ref()
+            .ok_or_else(|| Error::InvalidArgument("no workspace".into()))?;
+        let all = self.ctx.read_f32("x0", &ws.buffers.x0, 0, shape.rows() * dim)?;
+        let len = n + 1;
+        let mut out = Vec::with_capacity(b * n * dim);
+        for s in 0..b {
+            out.extend_from_slice(&all[(s * len + 1) * dim..(s + 1) * len * dim]);
+        }
+        Array3::from_shape_vec((b, n, dim), out).map_err(|e| Error::InvalidArgument(e.to_string()))
+    }
+
+    /// Benchmark hook: run one forward (`with_step`: plus the CFG + step launch) on whatever the
+    /// workspace holds, and wait for the device. No readback.
+    pub fn run_resident(&self, t: usize, with_step: bool) -> Result<()> {
+        self.ctx.scoped("resident forward", || -> Result<()> {
+            let mut enc = self
+                .ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("resident"),
+                });
+            self.encode(&mut enc, t, with_step)?;
+            self.ctx.submit(enc.finish());
+            Ok(())
+        })??;
+        self.ctx.wait()
+    }
+}

@@ -1,0 +1,191 @@
+//! [`GpuSampler`]: the guided sampling loop on the device.
+//!
+//! Per call: upload the prosody rows `[e_0 … e_{B-1}, 0 … 0]` and x_T once; per kept step j
+//! (noisiest first) write three things with `queue.write_buffer` — nothing else crosses the
+//! bus — the step's f32 scalars ([`s2m_core::diffusion::step::coefs`], the same values the CPU
+//! uses), and the step's noise z generated on the host by the portable generator into a
+//! reused Vec (so the same seed gives the same motion on CPU and GPU); then ONE submit
+//! holding `pe[t]` copy → forward over 2B sequences (cond and uncond batched) → CFG + step.
+//! One readback at the end. At most two steps are in flight (the host waits on step j-2), which
+//! bounds the staging memory of the writes without stalling the device.
+
+use std::sync::Arc;
+
+use ndarray::Array3;
+use s2m_core::diffusion::{SampleRequest, Sampler, coefs};
+use s2m_core::mdm::Mdm;
+
+use crate::forward::{GpuDenoiser, Shape};
+use crate::kernels::StepParams;
+use crate::{Error, GpuContext, Result};
+
+/// Traffic of the last [`GpuSampler`] run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SampleStats {
+    /// Diffusion steps run.
+    pub steps: usize,
+    /// `queue.submit` calls inside the step loop.
+    pub submits: u64,
+    /// The most submits any single step made (the invariant: ≤ 1).
+    pub max_submits_per_step: u64,
+    /// Readbacks during the whole call (the invariant: 1).
+    pub readbacks: u64,
+    /// Bytes read back during the whole call (B·N·129·4).
+    pub bytes_read_back: u64,
+    /// Bytes read back before the final readback (the invariant: 0).
+    pub bytes_read_back_in_loop: u64,
+    /// Whether the workspace had to be (re)allocated for this call.
+    pub allocated: bool,
+}
+
+/// The guided DDPM/DDIM sampler on wgpu; implements [`Sampler`].
+#[derive(Debug)]
+pub struct GpuSampler {
+    den: GpuDenoiser,
+    stats: SampleStats,
+    /// Host staging for x_T and each step's z, `[B, N, 129]`, reused across steps and calls.
+    host: Vec<f32>,
+    prosody: Vec<f32>,
+}
+
+impl GpuSampler {
+    /// Upload `mdm`'s weights (once; they stay resident).
+    pub fn new(ctx: Arc<GpuContext>, mdm: &Mdm) -> Result<Self> {
+        Ok(Self {
+            den: GpuDenoiser::new(ctx, mdm)?,
+            stats: SampleStats::default(),
+            host: Vec::new(),
+            prosody: Vec::new(),
+        })
+    }
+
+    /// Traffic of the last call to [`Sampler::sample`].
+    pub fn last_stats(&self) -> SampleStats {
+        self.stats
+    }
+
+    /// The denoiser (weights and workspace).
+    pub fn denoiser(&self) -> &GpuDenoiser {
+        &self.den
+    }
+
+    /// Benchmark hook: one guided step (forward over `2·batch` sequences + CFG/step) for
+    /// `batch × frames` at timestep `t` on whatever the buffers hold; waits for the device.
+    pub fn bench_step(&mut self, batch: usize, frames: usize, t: usize) -> Result<()> {
+        self.den.ensure(Shape {
+            batch,
+            seqs: 2 * batch,
+            frames,
+        })?;
+        self.den.run_resident(t, true)
+    }
+
+    fn run(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
+        let cfg = self.den.model().cfg.clone();
+        req.validate(cfg.motion_dim, cfg.prosody_dim)?;
+        let dim = cfg.motion_dim;
+        let (batch, frames, steps) = (req.batch(), req.frames, req.schedule.len());
+        if let Some(&t) = req.schedule.timesteps.iter().find(|&&t| t >= self.den.model().pe_rows) {
+            return Err(Error::InvalidArgument(format!(
+                "timestep {t} outside the pe table ({} rows)",
+                self.den.model().pe_rows
+            )));
+        }
+        let guided = req.uses_uncond();
+        let seqs = if guided { 2 * batch } else { batch };
+        let per = frames * dim;
+        let ctx = Arc::clone(self.den.context());
+        let start = ctx.counters();
+        let shape = Shape { batch, seqs, frames };
+        let before = self.den.workspace().map(|w| w.buffers.x.size());
+        self.den.ensure(shape)?;
+        let allocated = before != self.den.workspace().map(|w| w.buffers.x.size());
+
+        // Once per call: prosody rows (zeros for the null condition) and x_T.
+        self.prosody.clear();
+        self.prosody.extend(req.prosody.iter().copied());
+        self.prosody.resize(seqs * cfg.prosody_dim, 0.0);
+        self.host.resize(batch * per, 0.0);
+        for (b, xb) in self.host.chunks_exact_mut(per).enumerate() {
+            req.noise.x_t_into(b, xb)?;
+        }
+        self.den.write_inputs(&self.host, &self.prosody)?;
+        let ws = self
+            .den
+            .workspace()
+            .ok_or_else(|| Error::InvalidArgument("no workspace".into()))?;
+        let (z_buf, step_buf, x_buf) = (&ws.buffers.z, &ws.buffers.step_params, &ws.buffers.x);
+
+        let mut stats = SampleStats {
+            steps,
+            allocated,
+            ..Default::default()
+        };
+        let mut in_flight: [Option<wgpu::SubmissionIndex>; 2] = [None, None];
+        for j in (0..steps).rev() {
+            let t = req.schedule.timesteps[j];
+            let before_step = ctx.counters().submits;
+            let params = StepParams::new(
+                &coefs(req.schedule, req.kind, j),
+                guided,
+                req.guidance,
+                batch,
+                frames,
+                dim,
+            );
+            for (b, zb) in self.host.chunks_exact_mut(per).enumerate() {
+                req.noise.z_for(b, j, steps, zb)?;
+            }
+            let index = ctx.scoped("diffusion step", || -> Result<wgpu::SubmissionIndex> {
+                let q = ctx.queue();
+                q.write_buffer(step_buf, 0, bytemuck::bytes_of(&params));
+                q.write_buffer(z_buf, 0, bytemuck::cast_slice(&self.host));
+                let mut enc = ctx
+                    .device()
+                    .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
+                self.den.encode(&mut enc, t, true)?;
+                Ok(ctx.submit(enc.finish()))
+            })??;
+            let n = ctx.counters().submits - before_step;
+            stats.max_submits_per_step = stats.max_submits_per_step.max(n);
+            // Throttle: keep at most two steps queued.
+            if let Some(old) = in_flight[0].take() {
+                ctx.device()
+                    .poll(wgpu::PollType::Wait {
+                        submission_index: Some(old),
+                        timeout: None,
+                    })
+                    .map_err(|e| Error::Readback {
+                        label: "step wait".into(),
+                        message: e.to_string(),
+                    })?;
+            }
+            in_flight[0] = in_flight[1].take();
+            in_flight[1] = Some(index);
+        }
+        let mid = ctx.counters();
+        stats.submits = mid.submits - start.submits;
+        stats.bytes_read_back_in_loop = mid.bytes_read_back - start.bytes_read_back;
+
+        let x = ctx.read_f32("sample x0", x_buf, 0, batch * per)?;
+        let end = ctx.counters();
+        stats.readbacks = end.readbacks - start.readbacks;
+        stats.bytes_read_back = end.bytes_read_back - start.bytes_read_back;
+        self.stats = stats;
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Core(s2m_core::Error::NonFinite(format!(
+                "sampled motion (sample {}, frame {}, value {})",
+                i / per,
+                (i % per) / dim,
+                i % dim
+            ))));
+        }
+        Array3::from_shape_vec((batch, frames, dim), x).map_err(|e| Error::InvalidArgument(e.to_string()))
+    }
+}
+
+impl Sampler for GpuSampler {
+    fn sample(&mut self, req: &SampleRequest<'_>) -> s2m_core::Result<Array3<f32>> {
+        self.run(req).map_err(Into::into)
+    }
+}

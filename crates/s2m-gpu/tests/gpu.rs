@@ -1,0 +1,630 @@
+//! s2m-gpu tests, one binary: naga validation of every shader (no GPU needed), parameter
+//! struct layouts, then kernel-by-kernel parity against `s2m_core::ops`, the whole denoiser
+//! forward against `Mdm::forward`, full guided samples against `CpuSampler`, and the
+//! traffic invariants of the sampling loop.
+//!
+//! GPU tests share one context (software adapters allowed, so lavapipe works) behind a mutex
+//! and print why they skip when no adapter exists — unless `S2M_REQUIRE_GPU=1`, which makes
+//! a missing adapter a failure. Sizes are tiny: lavapipe runs ~1 GFLOP/s.
+
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+
+use ndarray::{Array2, Array3, Axis, s};
+use s2m_core::config::DenoiserConfig;
+use s2m_core::diffusion::{CpuSampler, Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, Spacing, StepCoefs};
+use s2m_core::mdm::Mdm;
+use s2m_core::ops;
+use s2m_core::testing::{Tolerance, assert_close, assert_nmse, assert_rel_l2, diff, fixtures_dir};
+use s2m_gpu::kernels::{Act, Kernel, StepParams};
+use s2m_gpu::testing::{Rng, random_mdm};
+use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, shaders};
+
+// ---------------------------------------------------------------- no GPU needed
+
+#[test]
+fn every_shader_validates_with_naga() {
+    use wgpu::naga;
+    let mut sources: Vec<(&str, String)> = shaders::ALL.iter().map(|s| (s.file, s.source())).collect();
+    sources.push(("shaders/math.wgsl", shaders::MATH.to_string()));
+    for (file, src) in &sources {
+        assert!(
+            src.trim_start().starts_with("//"),
+            "{file}: must open with a header comment"
+        );
+        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{file}: {}", e.emit_to_string(src)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::default(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{file}: {}", e.emit_to_string(src)));
+    }
+    // every file in shaders/ is registered
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shaders");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
+        if name.ends_with(".wgsl") {
+            let file = format!("shaders/{name}");
+            assert!(
+                sources.iter().any(|(f, _)| *f == file),
+                "{file} is not registered in s2m_gpu::shaders"
+            );
+        }
+    }
+}
+
+#[test]
+fn parameter_structs_match_wgsl_layout() {
+    use s2m_gpu::kernels::*;
+    use wgpu::naga;
+    let cases: &[(&shaders::Shader, &str, usize)] = &[
+        (&shaders::MATMUL, "MatmulParams", size_of::<MatmulParams>()),
+        (&shaders::ATTENTION, "AttentionParams", size_of::<AttentionParams>()),
+        (&shaders::LAYERNORM, "LayerNormParams", size_of::<LayerNormParams>()),
+        (&shaders::EMBED, "EmbedParams", size_of::<EmbedParams>()),
+        (&shaders::STEP, "StepParams", size_of::<StepParams>()),
+        (
+            &shaders::ACTIVATIONS,
+            "ElementwiseParams",
+            size_of::<ElementwiseParams>(),
+        ),
+        (&shaders::PEAK, "PeakParams", size_of::<PeakParams>()),
+    ];
+    for (shader, name, rust) in cases {
+        let module = naga::front::wgsl::parse_str(&shader.source()).unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let (h, _) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("{name}"));
+        assert_eq!(layouter[h].size as usize, *rust, "{name}: WGSL size vs Rust size_of");
+        assert_eq!(rust % 16, 0, "{name}: uniform structs are padded to 16 bytes");
+    }
+}
+
+// ---------------------------------------------------------------- GPU harness
+
+static GPU: OnceLock<Result<Arc<GpuContext>, String>> = OnceLock::new();
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// The shared context and the serialisation guard, or None (printed) when no adapter exists.
+fn gpu(test: &str) -> Option<(MutexGuard<'static, ()>, Arc<GpuContext>)> {
+    let _ = env_logger::builder().is_test(true).try_init();
+    let guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let ctx = GPU.get_or_init(|| {
+        GpuContext::new(AdapterPolicy::AllowSoftware)
+            .map(Arc::new)
+            .map_err(|e| e.to_string())
+    });
+    match ctx {
+        Ok(c) => Some((guard, Arc::clone(c))),
+        Err(e) if std::env::var("S2M_REQUIRE_GPU").as_deref() == Ok("1") => {
+            panic!("{test}: S2M_REQUIRE_GPU=1 but no GPU adapter: {e}")
+        }
+        Err(e) => {
+            eprintln!("skipping {test}: no GPU adapter ({e})");
+            None
+        }
+    }
+}
+
+/// Extra shapes on top of [`s2m_gpu::testing::Rng`].
+trait Rng3 {
+    fn a3(&mut self, a: usize, b: usize, c: usize, scale: f32) -> Array3<f32>;
+}
+
+impl Rng3 for Rng {
+    fn a3(&mut self, a: usize, b: usize, c: usize, scale: f32) -> Array3<f32> {
+        Array3::from_shape_fn((a, b, c), |_| self.normal() * scale)
+    }
+}
+
+fn tiny_cfg(d: usize, heads: usize, layers: usize, ff: usize, e: usize) -> DenoiserConfig {
+    s2m_gpu::testing::denoiser_config(d, heads, layers, ff, e)
+}
+
+/// [`assert_nmse`] that also prints the measured NMSE and max abs error (for the report).
+#[track_caller]
+fn nmse_bar(name: &str, got: &[f32], want: &[f32], shape: &[usize], bar: f64) {
+    let d = diff(got, want);
+    eprintln!(
+        "{name}: nmse {:.2e} (bar {bar:.0e}), rel L2 {:.2e}, max abs {:.2e}",
+        d.nmse, d.rel_l2, d.max_abs
+    );
+    assert_nmse(name, got, want, shape, bar);
+}
+
+/// The cosine T = 1000 schedule respaced by a spacing string ("ddim10", "50").
+fn schedule(spec: &str) -> SpacedSchedule {
+    SpacedSchedule::new(1000, &Spacing::parse(spec).unwrap()).unwrap()
+}
+
+fn flat<D: ndarray::Dimension>(a: &ndarray::Array<f32, D>) -> Vec<f32> {
+    a.iter().copied().collect()
+}
+
+// ---------------------------------------------------------------- kernels
+
+#[test]
+fn matmul_matches_linear_on_ragged_shapes() {
+    let Some((_g, ctx)) = gpu("matmul_matches_linear_on_ragged_shapes") else {
+        return;
+    };
+    let mut r = Rng::new(1);
+    // (m, in, out): single elements, shapes below / above / not multiples of the 64×64×16 tile
+    for &(m, k, n) in &[
+        (1, 1, 1),
+        (3, 5, 7),
+        (64, 16, 64),
+        (65, 17, 129),
+        (130, 33, 3),
+        (13, 129, 32),
+        (1, 32, 96),
+    ] {
+        let x = r.a2(m, k, 1.0);
+        let lin = r.linear(k, n);
+        let want = lin.forward(x.view());
+        let got = s2m_gpu::ops::linear(&ctx, x.view(), lin.weight.view(), lin.bias.view(), Act::None).unwrap();
+        // NMSE ≤ 1e-7 (SPEC §9 per-op bar); f32 dot products in a different order give ~1e-14
+        nmse_bar(
+            &format!("matmul {m}x{k}x{n}"),
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[m, n],
+            1e-7,
+        );
+    }
+}
+
+#[test]
+fn matmul_epilogues_match_cpu_activations() {
+    let Some((_g, ctx)) = gpu("matmul_epilogues_match_cpu_activations") else {
+        return;
+    };
+    let mut r = Rng::new(2);
+    let (m, k, n) = (37, 24, 70);
+    let x = r.a2(m, k, 1.5);
+    let lin = r.linear(k, n);
+    let pre = lin.forward(x.view());
+    for (act, f) in [(Act::Gelu, ops::gelu as fn(f32) -> f32), (Act::Silu, ops::silu)] {
+        let want = pre.mapv(f);
+        let got = s2m_gpu::ops::linear(&ctx, x.view(), lin.weight.view(), lin.bias.view(), act).unwrap();
+        // NMSE ≤ 1e-7 (per-op bar)
+        nmse_bar(
+            &format!("matmul+{act:?}"),
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[m, n],
+            1e-7,
+        );
+    }
+}
+
+#[test]
+fn erf_and_gelu_match_libm() {
+    let Some((_g, ctx)) = gpu("erf_and_gelu_match_libm") else {
+        return;
+    };
+    let xs: Vec<f32> = (0..=24_000).map(|i| -12.0 + i as f32 * 1e-3).collect();
+    let erf = s2m_gpu::ops::elementwise(&ctx, Kernel::Erf, &xs).unwrap();
+    let want: Vec<f32> = xs.iter().map(|&x| libm::erf(x as f64) as f32).collect();
+    // max |erf error| ≤ 3e-7 absolute (fit error 1.6e-9; the rest is f32 rounding near ±1,
+    // where an ulp is 6e-8, and the device's exp)
+    let d = diff(&erf, &want);
+    eprintln!("erf vs libm: max abs {:.2e}", d.max_abs);
+    assert_close("erf", &erf, &want, &[xs.len()], Tolerance::abs(3e-7));
+    let gelu = s2m_gpu::ops::elementwise(&ctx, Kernel::Gelu, &xs).unwrap();
+    // Accurate reference: x/2 · erfc(-x/√2) in f64. (ops::gelu's 1 + erf(x/√2) cancels for
+    // x < -5 — in f64 as in PyTorch — so it is only ~1e-16 accurate in absolute terms there.)
+    let exact: Vec<f32> = xs
+        .iter()
+        .map(|&x| (0.5 * x as f64 * libm::erfc(-(x as f64) * std::f64::consts::FRAC_1_SQRT_2)) as f32)
+        .collect();
+    let d = diff(&gelu, &exact);
+    let rel = gelu
+        .iter()
+        .zip(&exact)
+        .filter(|(_, w)| w.abs() > 1e-30)
+        .map(|(g, w)| ((g - w) / w).abs())
+        .fold(0f32, f32::max);
+    eprintln!("gelu vs libm erfc form: max abs {:.2e}, max rel {rel:.2e}", d.max_abs);
+    // GELU: |err| ≤ 5e-7 + 4e-6·|gelu| — half an ulp at |x| = 12 (4.8e-7), plus the erfc
+    // tail's relative error, dominated by the device exp (a few ulp; 3 + 2|x| ulp allowed by
+    // Vulkan); measured max rel on lavapipe printed above
+    assert_close("gelu", &gelu, &exact, &[xs.len()], Tolerance { abs: 5e-7, rel: 4e-6 });
+    let want: Vec<f32> = xs.iter().map(|&x| ops::gelu(x)).collect();
+    // against the CPU path's own GELU: NMSE ≤ 1e-12 (far under the 1e-7 per-op bar)
+    nmse_bar("gelu vs ops::gelu", &gelu, &want, &[xs.len()], 1e-12);
+    let silu = s2m_gpu::ops::elementwise(&ctx, Kernel::Silu, &xs).unwrap();
+    let want: Vec<f32> = xs.iter().map(|&x| ops::silu(x)).collect();
+    // SiLU in the CPU's exact form; only exp differs (a few ulp)
+    assert_close("silu", &silu, &want, &[xs.len()], Tolerance { abs: 1e-7, rel: 1e-6 });
+}
+
+#[test]
+fn attention_matches_cpu_for_ragged_lengths() {
+    let Some((_g, ctx)) = gpu("attention_matches_cpu_for_ragged_lengths") else {
+        return;
+    };
+    let mut r = Rng::new(3);
+    // (seqs, len, heads, head_dim): lengths below, at and above the 64-key chunk
+    for &(seqs, len, heads, hd) in &[
+        (1, 1, 1, 4),
+        (2, 7, 2, 16),
+        (3, 64, 1, 8),
+        (2, 130, 4, 12),
+        (1, 70, 2, 128),
+    ] {
+        let d = heads * hd;
+        let qkv = r.a2(seqs * len, 3 * d, 1.0);
+        let mut want = Array2::<f32>::zeros((seqs * len, d));
+        for sq in 0..seqs {
+            let rows = sq * len..(sq + 1) * len;
+            let q = qkv.slice(s![rows.clone(), 0..d]);
+            let k = qkv.slice(s![rows.clone(), d..2 * d]);
+            let v = qkv.slice(s![rows.clone(), 2 * d..3 * d]);
+            want.slice_mut(s![rows, ..]).assign(&ops::attention(q, k, v, heads));
+        }
+        let got = s2m_gpu::ops::attention(&ctx, qkv.view(), seqs, heads).unwrap();
+        // NMSE ≤ 1e-7 (per-op bar); online softmax reorders the sums, ~1e-14 in practice
+        let name = format!("attention s{seqs} l{len} h{heads}x{hd}");
+        nmse_bar(
+            &name,
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[seqs * len, d],
+            1e-7,
+        );
+    }
+}
+
+#[test]
+fn layer_norm_residual_matches_cpu() {
+    let Some((_g, ctx)) = gpu("layer_norm_residual_matches_cpu") else {
+        return;
+    };
+    let mut r = Rng::new(4);
+    for &(rows, d) in &[(1, 1), (3, 7), (50, 32), (9, 200), (2, 512)] {
+        let a = r.a2(rows, d, 2.0).mapv(|v| v + 3.0); // offset mean: tests the two-pass variance
+        let res = r.a2(rows, d, 1.0);
+        let n = r.norm(d);
+        let mut want = &a + &res;
+        n.forward_inplace(want.view_mut());
+        let got = s2m_gpu::ops::layer_norm_residual(&ctx, a.view(), res.view(), n.weight.view(), n.bias.view(), 1e-5)
+            .unwrap();
+        // NMSE ≤ 1e-7 (per-op bar); f32 statistics vs the CPU's f64
+        nmse_bar(
+            &format!("layernorm {rows}x{d}"),
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[rows, d],
+            1e-7,
+        );
+    }
+}
+
+#[test]
+fn step_kernel_mirrors_core_step() {
+    let Some((_g, ctx)) = gpu("step_kernel_mirrors_core_step") else {
+        return;
+    };
+    let mut r = Rng::new(5);
+    let (batch, frames, dim) = (2usize, 5usize, 129usize);
+    let per = frames * dim;
+    let sched = schedule("ddim10");
+    let ddpm = schedule("50");
+    for (guided, kind, sch, j) in [
+        (true, SamplerKind::Ddim { eta: 0.0 }, &sched, 7),
+        (true, SamplerKind::Ddim { eta: 0.5 }, &sched, 3),
+        (false, SamplerKind::Ddim { eta: 1.0 }, &sched, 0),
+        (true, SamplerKind::Ddpm, &ddpm, 20),
+        (false, SamplerKind::Ddpm, &ddpm, 0),
+    ] {
+        let seqs = if guided { 2 * batch } else { batch };
+        let x0 = r.a3(seqs, frames + 1, dim, 1.0);
+        let z = r.a3(batch, frames, dim, 1.0);
+        let x = r.a3(batch, frames, dim, 1.0);
+        let c: StepCoefs = s2m_core::diffusion::coefs(sch, kind, j);
+        let p = StepParams::new(&c, guided, 2.5, batch, frames, dim);
+        let got = s2m_gpu::ops::step(&ctx, &p, &flat(&x0), &flat(&z), &flat(&x)).unwrap();
+        let mut want = vec![0f32; batch * per];
+        let mut g = vec![0f32; per];
+        for b in 0..batch {
+            let cond = flat(&x0.slice(s![b, 1.., ..]).to_owned());
+            let pred = if guided {
+                let unc = flat(&x0.slice(s![batch + b, 1.., ..]).to_owned());
+                s2m_core::diffusion::cfg(&unc, &cond, 2.5, &mut g);
+                g.clone()
+            } else {
+                cond
+            };
+            let xb = flat(&x.index_axis(Axis(0), b).to_owned());
+            let zb = flat(&z.index_axis(Axis(0), b).to_owned());
+            s2m_core::diffusion::apply(&c, &pred, &xb, &zb, &mut want[b * per..(b + 1) * per]);
+        }
+        // same f32 scalars and operation order: only possible FMA contraction differs, so
+        // NMSE ≤ 1e-12 (well under the 1e-7 per-op bar)
+        nmse_bar(
+            &format!("step {kind:?} guided={guided} j={j}"),
+            &got,
+            &want,
+            &[batch, frames, dim],
+            1e-12,
+        );
+    }
+}
+
+// ---------------------------------------------------------------- denoiser and samples
+
+#[test]
+fn denoiser_forward_matches_mdm() {
+    let Some((_g, ctx)) = gpu("denoiser_forward_matches_mdm") else {
+        return;
+    };
+    // (d, heads, layers, ff, E, batch, frames): ragged everything; 70 frames = 71 keys (> 64)
+    for (i, &(d, heads, layers, ff, e, b, n)) in [(32, 2, 2, 64, 16, 2, 12), (48, 3, 1, 80, 12, 1, 70)]
+        .iter()
+        .enumerate()
+    {
+        let mdm = random_mdm(tiny_cfg(d, heads, layers, ff, e), 10 + i as u64);
+        let mut r = Rng::new(20 + i as u64);
+        let x_t = r.a3(b, n, 129, 1.0);
+        let mut prosody = r.a2(b, e, 0.3);
+        prosody.row_mut(b - 1).fill(0.0); // a null-condition row
+        let mut gpu_den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+        for t in [0usize, 517, 999] {
+            let want = mdm.forward(x_t.view(), t, prosody.view()).unwrap();
+            let got = gpu_den.forward(x_t.view(), t, prosody.view()).unwrap();
+            // NMSE ≤ 1e-7 (per-op bar, held by the whole forward)
+            let name = format!("forward d{d} n{n} t{t}");
+            nmse_bar(
+                &name,
+                got.as_slice().unwrap(),
+                want.as_slice().unwrap(),
+                &[b, n, 129],
+                1e-7,
+            );
+        }
+    }
+}
+
+struct SampleCase {
+    name: &'static str,
+    spacing: &'static str,
+    kind: SamplerKind,
+    guidance: f32,
+    batch: usize,
+}
+
+fn compare_samples(ctx: &Arc<GpuContext>, mdm: &Mdm, frames: usize, cases: &[SampleCase]) -> GpuSampler {
+    let mut gpu_s = GpuSampler::new(Arc::clone(ctx), mdm).unwrap();
+    let mut r = Rng::new(30);
+    for c in cases {
+        let sched = schedule(c.spacing);
+        let prosody = r.a2(c.batch, mdm.cfg.prosody_dim, 0.3);
+        let noise = Noise::from_seed(42);
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames,
+            schedule: &sched,
+            kind: c.kind,
+            guidance: c.guidance,
+            noise: &noise,
+        };
+        let want = CpuSampler::new(mdm).sample(&req).unwrap();
+        let got = gpu_s.sample(&req).unwrap();
+        // NMSE ≤ 1e-6 (SPEC §9 GPU vs CPU full-sample bar)
+        nmse_bar(
+            c.name,
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[c.batch, frames, 129],
+            1e-6,
+        );
+    }
+    gpu_s
+}
+
+#[test]
+fn guided_samples_match_cpu_sampler() {
+    let Some((_g, ctx)) = gpu("guided_samples_match_cpu_sampler") else {
+        return;
+    };
+    let mdm = random_mdm(tiny_cfg(32, 2, 2, 64, 16), 7);
+    let cases = [
+        SampleCase {
+            name: "ddim10 eta0 cfg2.5",
+            spacing: "ddim10",
+            kind: SamplerKind::Ddim { eta: 0.0 },
+            guidance: 2.5,
+            batch: 2,
+        },
+        SampleCase {
+            name: "ddpm50 cfg2.5",
+            spacing: "50",
+            kind: SamplerKind::Ddpm,
+            guidance: 2.5,
+            batch: 1,
+        },
+        SampleCase {
+            name: "ddim10 eta0.5 no-cfg",
+            spacing: "ddim10",
+            kind: SamplerKind::Ddim { eta: 0.5 },
+            guidance: 1.0,
+            batch: 2,
+        },
+    ];
+    compare_samples(&ctx, &mdm, 12, &cases);
+}
+
+#[test]
+fn sampling_loop_traffic_invariants() {
+    let Some((_g, ctx)) = gpu("sampling_loop_traffic_invariants") else {
+        return;
+    };
+    let mdm = random_mdm(tiny_cfg(32, 2, 1, 64, 16), 8);
+    let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+    let sched = schedule("ddim10");
+    let mut r = Rng::new(9);
+    let noise = Noise::from_seed(3);
+    let mut run = |batch: usize, frames: usize| {
+        let prosody = r.a2(batch, 16, 0.3);
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames,
+            schedule: &sched,
+            kind: SamplerKind::Ddim { eta: 0.0 },
+            guidance: 2.5,
+            noise: &noise,
+        };
+        let x = s.sample(&req).unwrap();
+        assert_eq!(x.shape(), &[batch, frames, 129]);
+        s.last_stats()
+    };
+    let st = run(2, 12);
+    assert_eq!(st.steps, 10);
+    assert!(st.max_submits_per_step <= 1, "{st:?}");
+    assert!(st.submits <= st.steps as u64, "{st:?}");
+    assert_eq!(st.bytes_read_back_in_loop, 0, "{st:?}");
+    assert_eq!(st.readbacks, 1, "{st:?}");
+    assert_eq!(st.bytes_read_back, (2 * 12 * 129 * 4) as u64, "{st:?}");
+    assert!(st.allocated);
+    // same shape, and a smaller one: no re-allocation; a larger one: re-allocation
+    assert!(!run(2, 12).allocated);
+    assert!(!run(1, 5).allocated);
+    assert!(run(2, 20).allocated);
+}
+
+#[test]
+fn smaller_then_larger_requests_stay_correct() {
+    let Some((_g, ctx)) = gpu("smaller_then_larger_requests_stay_correct") else {
+        return;
+    };
+    let mdm = random_mdm(tiny_cfg(32, 2, 1, 64, 16), 11);
+    let case = [SampleCase {
+        name: "ddim10",
+        spacing: "ddim10",
+        kind: SamplerKind::Ddim { eta: 0.0 },
+        guidance: 2.5,
+        batch: 1,
+    }];
+    // one sampler across shapes: 12 frames, then 5 (reusing buffers), then 17 (growing)
+    let mut gpu_s = compare_samples(&ctx, &mdm, 12, &case);
+    for frames in [5usize, 17] {
+        let sched = schedule("ddim10");
+        let prosody = Rng::new(frames as u64).a2(1, 16, 0.3);
+        let noise = Noise::from_seed(1);
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames,
+            schedule: &sched,
+            kind: SamplerKind::Ddim { eta: 0.0 },
+            guidance: 2.5,
+            noise: &noise,
+        };
+        let want = CpuSampler::new(&mdm).sample(&req).unwrap();
+        let got = gpu_s.sample(&req).unwrap();
+        // NMSE ≤ 1e-6 (full-sample bar)
+        nmse_bar(
+            &format!("reused sampler, {frames} frames"),
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[1, frames, 129],
+            1e-6,
+        );
+    }
+}
+
+#[test]
+fn bad_requests_are_errors_not_panics() {
+    let Some((_g, ctx)) = gpu("bad_requests_are_errors_not_panics") else {
+        return;
+    };
+    let mdm = random_mdm(tiny_cfg(32, 2, 1, 64, 16), 12);
+    let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+    let sched = schedule("ddim10");
+    let noise = Noise::from_seed(0);
+    let prosody = Array2::<f32>::zeros((1, 15)); // wrong E
+    let req = SampleRequest {
+        prosody: prosody.view(),
+        frames: 4,
+        schedule: &sched,
+        kind: SamplerKind::Ddpm,
+        guidance: 2.5,
+        noise: &noise,
+    };
+    let e = s.sample(&req).unwrap_err();
+    assert!(e.to_string().contains("prosody"), "{e}");
+    let prosody = Array2::<f32>::zeros((1, 16));
+    let req = SampleRequest {
+        prosody: prosody.view(),
+        frames: 5000,
+        ..req
+    };
+    assert!(s.sample(&req).is_err());
+    let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+    let x = Array3::<f32>::zeros((1, 3, 128));
+    assert!(den.forward(x.view(), 0, prosody.view()).is_err());
+    // oversized head width is refused at upload
+    let wide = random_mdm(tiny_cfg(512, 1, 1, 8, 4), 13);
+    assert!(GpuDenoiser::new(Arc::clone(&ctx), &wide).is_err());
+}
+
+// ---------------------------------------------------------------- golden fixtures
+
+#[test]
+fn fixture_model_forward_matches_golden_and_cpu() {
+    let model = fixtures_dir().join("model_tiny.safetensors");
+    let golden = fixtures_dir().join("denoiser.safetensors");
+    if !model.exists() || !golden.exists() {
+        eprintln!(
+            "skipping fixture_model_forward_matches_golden_and_cpu: {} or {} missing",
+            model.display(),
+            golden.display()
+        );
+        return;
+    }
+    let Some((_g, ctx)) = gpu("fixture_model_forward_matches_golden_and_cpu") else {
+        return;
+    };
+    let file = s2m_core::weights::WeightsFile::open(&model).unwrap();
+    let cfg = s2m_core::config::ModelConfig::from_weights(&file).unwrap();
+    let mdm = Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap();
+    let g = s2m_core::weights::WeightsFile::open(&golden).unwrap();
+    let root = g.root();
+    let x_t = root.get_any("x_t").unwrap();
+    let n = x_t.shape()[0];
+    let x_t = x_t.into_shape_with_order((1, n, 129)).unwrap();
+    let t = root.get_i64("t").unwrap()[[0]] as usize;
+    let e = root.get1("prosody", cfg.denoiser.prosody_dim).unwrap();
+    let mut prosody = Array2::<f32>::zeros((2, e.len()));
+    prosody.row_mut(0).assign(&e);
+    let x2 = ndarray::concatenate(Axis(0), &[x_t.view(), x_t.view()]).unwrap();
+    let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+    let got = den.forward(x2.view(), t, prosody.view()).unwrap();
+    let cpu = mdm.forward(x2.view(), t, prosody.view()).unwrap();
+    // GPU vs CPU: NMSE ≤ 1e-7 (per-op bar)
+    nmse_bar(
+        "fixture forward GPU vs CPU",
+        got.as_slice().unwrap(),
+        cpu.as_slice().unwrap(),
+        &[2, n, 129],
+        1e-7,
+    );
+    for (i, key) in ["cond.x0", "null.x0"].iter().enumerate() {
+        let want = root.get2(key, [n, 129]).unwrap();
+        let g = got.index_axis(Axis(0), i).to_owned();
+        // vs PyTorch: rel L2 ≤ 1e-5 (SPEC §9 denoiser-forward bar)
+        let d = diff(g.as_slice().unwrap(), want.as_slice().unwrap());
+        eprintln!("fixture {key} GPU vs PyTorch: rel L2 {:.2e} (bar 1e-5)", d.rel_l2);
+        assert_rel_l2(
+            &format!("fixture {key}"),
+            g.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[n, 129],
+            1e-5,
+        );
+    }
+}

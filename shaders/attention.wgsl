@@ -1,0 +1,117 @@
+// attention.wgsl — fused multi-head self-attention core (no mask), one query row per workgroup:
+// out[s, i, h] = softmax_j(q[s,i,h] · k[s,j,h] · scale) · v[s,j,h], scale = 1/sqrt(head_dim)
+// (nn.MultiheadAttention before out_proj). Softmax is computed online over key chunks of WG
+// keys (running max and sum, accumulator rescaled per chunk), so any sequence length works
+// without a scores buffer.
+//
+// Bindings (group 0):
+//   0  uniform        p   : AttentionParams { seqs, len, heads, head_dim, scale, _pad ×3 }
+//   1  storage, read  qkv : [seqs·len, 3·d]  the in_proj output: Q | K | V column blocks,
+//                           each split into `heads` contiguous head_dim-wide slices, d = heads·head_dim
+//   2  storage, rw    out : [seqs·len, d]
+// Overrides: WG (threads per workgroup, a power of two, default 64).
+// Limits: head_dim <= MAX_HEAD_DIM (256).
+// Dispatch: (len, heads, seqs) — workgroup (i, h, s) computes query row i of head h of sequence s.
+
+struct AttentionParams {
+    seqs: u32,
+    len: u32,
+    heads: u32,
+    head_dim: u32,
+    scale: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+override WG: u32 = 64u;
+const MAX_HEAD_DIM: u32 = 256u;
+const NEG_BIG: f32 = -3.0e38;
+
+@group(0) @binding(0) var<uniform> p: AttentionParams;
+@group(0) @binding(1) var<storage, read> qkv: array<f32>;
+@group(0) @binding(2) var<storage, read_write> out: array<f32>;
+
+var<workgroup> q_s: array<f32, MAX_HEAD_DIM>;
+var<workgroup> acc: array<f32, MAX_HEAD_DIM>;
+var<workgroup> p_s: array<f32, WG>;
+var<workgroup> red: array<f32, WG>;
+
+@compute @workgroup_size(WG, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = wid.x;
+    let h = wid.y;
+    let s = wid.z;
+    let t = lid.x;
+    let d = p.heads * p.head_dim;
+    let stride = 3u * d;
+    let hoff = h * p.head_dim;
+    let seq0 = s * p.len;
+
+    let qoff = (seq0 + i) * stride + hoff;
+    for (var c = t; c < p.head_dim; c += WG) {
+        q_s[c] = qkv[qoff + c];
+        acc[c] = 0.0;
+    }
+    workgroupBarrier();
+
+    // Online softmax. The chunk max is a tree reduction, so m (running max) is uniform across
+    // the workgroup. Each thread keeps a partial sum l_t of its own keys' weights (rescaled
+    // like the accumulator); the partial sums are tree-summed once at the end.
+    var m = NEG_BIG;
+    var l_t = 0.0;
+    for (var j0 = 0u; j0 < p.len; j0 += WG) {
+        let j = j0 + t;
+        let cnt = min(WG, p.len - j0);
+        var sc = NEG_BIG;
+        if (j < p.len) {
+            let koff = (seq0 + j) * stride + d + hoff;
+            var dot = 0.0;
+            for (var c = 0u; c < p.head_dim; c++) {
+                dot += q_s[c] * qkv[koff + c];
+            }
+            sc = dot * p.scale;
+        }
+        red[t] = sc;
+        workgroupBarrier();
+        for (var w = WG / 2u; w > 0u; w = w / 2u) {
+            if (t < w) {
+                red[t] = max(red[t], red[t + w]);
+            }
+            workgroupBarrier();
+        }
+        let m_new = max(m, red[0]);
+        let alpha = exp(m - m_new);
+        var pj = 0.0;
+        if (j < p.len) {
+            pj = exp(sc - m_new);
+        }
+        p_s[t] = pj;
+        l_t = l_t * alpha + pj;
+        workgroupBarrier();
+        let voff = (seq0 + j0) * stride + 2u * d + hoff;
+        for (var c = t; c < p.head_dim; c += WG) {
+            var a = acc[c] * alpha;
+            for (var jj = 0u; jj < cnt; jj++) {
+                a += p_s[jj] * qkv[voff + jj * stride + c];
+            }
+            acc[c] = a;
+        }
+        m = m_new;
+        workgroupBarrier();
+    }
+    red[t] = l_t;
+    workgroupBarrier();
+    for (var w = WG / 2u; w > 0u; w = w / 2u) {
+        if (t < w) {
+            red[t] = red[t] + red[t + w];
+        }
+        workgroupBarrier();
+    }
+    let l = red[0];
+
+    let ooff = (seq0 + i) * d + hoff;
+    for (var c = t; c < p.head_dim; c += WG) {
+        out[ooff + c] = acc[c] / l;
+    }
+}
