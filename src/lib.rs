@@ -62,7 +62,10 @@ pub struct Generator {
 
 impl std::fmt::Debug for Generator {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Generator").field("model", &self.model.path).field("backend", &self.description).finish()
+        f.debug_struct("Generator")
+            .field("model", &self.model.path)
+            .field("backend", &self.description)
+            .finish()
     }
 }
 
@@ -74,9 +77,17 @@ impl Generator {
             let ctx = GpuContext::new(policy)?;
             let description = format!("GPU {} ({:?})", ctx.adapter_info().name, ctx.adapter_info().backend);
             let sampler = s2m_gpu::GpuSampler::new(std::sync::Arc::new(ctx), &model.denoiser)?;
-            Ok(Self { model, backend: Backend::Gpu(Box::new(sampler)), description })
+            Ok(Self {
+                model,
+                backend: Backend::Gpu(Box::new(sampler)),
+                description,
+            })
         };
-        let cpu = |model: Model| Self { model, backend: Backend::Cpu, description: "CPU (ndarray reference path)".into() };
+        let cpu = |model: Model| Self {
+            model,
+            backend: Backend::Cpu,
+            description: "CPU (ndarray reference path)".into(),
+        };
         match device {
             Device::Cpu => Ok(cpu(model)),
             Device::Gpu => gpu(AdapterPolicy::AllowSoftware, model),

@@ -23,7 +23,10 @@ fn gpu_available(test: &str) -> bool {
     match GpuContext::new(AdapterPolicy::AllowSoftware) {
         Ok(_) => true,
         Err(e) => {
-            assert!(std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1"), "{test}: S2M_REQUIRE_GPU=1 but: {e}");
+            assert!(
+                std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1"),
+                "{test}: S2M_REQUIRE_GPU=1 but: {e}"
+            );
             eprintln!("{test}: skipped, no GPU adapter ({e})");
             false
         }
@@ -38,10 +41,23 @@ fn cpu_and_gpu_generators_agree() {
     let audio = hello();
     let input = AudioInput::Path(&audio);
     for (kind, steps) in [(SamplerKind::Ddim { eta: 0.5 }, 10), (SamplerKind::Ddpm, 20)] {
-        let opts = GenerateOptions { sampler: kind, steps: Some(steps), seed: 3, num_samples: 2, ..Default::default() };
-        let cpu = Generator::new(model(), Device::Cpu).unwrap().generate(&input, &opts).unwrap();
+        let opts = GenerateOptions {
+            sampler: kind,
+            steps: Some(steps),
+            seed: 3,
+            num_samples: 2,
+            ..Default::default()
+        };
+        let cpu = Generator::new(model(), Device::Cpu)
+            .unwrap()
+            .generate(&input, &opts)
+            .unwrap();
         let mut gpu_gen = Generator::new(model(), Device::Gpu).unwrap();
-        assert!(gpu_gen.backend_description().starts_with("GPU"), "{}", gpu_gen.backend_description());
+        assert!(
+            gpu_gen.backend_description().starts_with("GPU"),
+            "{}",
+            gpu_gen.backend_description()
+        );
         let gpu = gpu_gen.generate(&input, &opts).unwrap();
         assert_eq!(cpu.data.dim(), (2, 47, 129)); // 1.58 s of audio at 30 fps, two samples
         // SPEC §9: GPU vs CPU full sample, NMSE ≤ 1e-6.
@@ -60,9 +76,17 @@ fn auto_never_picks_a_software_adapter() {
     let g = Generator::new(model(), Device::Auto).unwrap();
     let hardware = GpuContext::new(AdapterPolicy::HardwareOnly).is_ok();
     if hardware {
-        assert!(g.backend_description().starts_with("GPU"), "{}", g.backend_description());
+        assert!(
+            g.backend_description().starts_with("GPU"),
+            "{}",
+            g.backend_description()
+        );
     } else {
-        assert!(g.backend_description().starts_with("CPU"), "{}", g.backend_description());
+        assert!(
+            g.backend_description().starts_with("CPU"),
+            "{}",
+            g.backend_description()
+        );
     }
 }
 
@@ -71,7 +95,13 @@ fn generator_rejects_audio_longer_than_max_frames() {
     let mut g = Generator::new(model(), Device::Cpu).unwrap();
     let samples = vec![0.01f32; 16000 * 3]; // 3 s = 90 frames > 64
     let err = g
-        .generate(&AudioInput::Samples { samples: &samples, sample_rate: 16000 }, &GenerateOptions::default())
+        .generate(
+            &AudioInput::Samples {
+                samples: &samples,
+                sample_rate: 16000,
+            },
+            &GenerateOptions::default(),
+        )
         .unwrap_err();
     let msg = err.to_string();
     assert!(msg.contains("too long") && msg.contains("64"), "{msg}");

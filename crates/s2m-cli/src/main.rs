@@ -17,7 +17,11 @@ use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
 use s2m::{Device, Generator};
 
 #[derive(Parser, Debug)]
-#[command(name = "s2m", version, about = "Speech in, upper-body and hand motion out (30 fps SMPL-X axis-angle).")]
+#[command(
+    name = "s2m",
+    version,
+    about = "Speech in, upper-body and hand motion out (30 fps SMPL-X axis-angle)."
+)]
 struct Cli {
     /// Log more (repeat for more detail); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -180,7 +184,12 @@ fn run(cli: Cli) -> Result<()> {
             let feats = s2m::core::audio::fbank_from_waveform(&wave)?;
             write_npy_atomic(&output, &feats)
         }
-        Command::Prosody { audio, model, output, downmix } => {
+        Command::Prosody {
+            audio,
+            model,
+            output,
+            downmix,
+        } => {
             let model = Model::load(&model)?;
             let wave = s2m::core::pipeline::load_16k(&AudioInput::Path(&audio), downmix.into())?;
             let e = model.prosody(&wave)?;
@@ -246,7 +255,10 @@ fn split_noise(arr: ArrayD<f32>) -> Result<(Array3<f32>, Option<Array4<f32>>)> {
             let z = arr.slice_axis(Axis(0), (1..).into()).to_owned().insert_axis(Axis(0));
             Ok((x_t.into_dimensionality()?, Some(z.into_dimensionality()?)))
         }
-        n => bail!("noise must be [frames, 129] or [K+1, frames, 129], got {n} dimensions {:?}", arr.shape()),
+        n => bail!(
+            "noise must be [frames, 129] or [K+1, frames, 129], got {n} dimensions {:?}",
+            arr.shape()
+        ),
     }
 }
 
@@ -266,12 +278,15 @@ where
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let name = path.file_name().with_context(|| format!("{}: not a file path", path.display()))?;
+    let name = path
+        .file_name()
+        .with_context(|| format!("{}: not a file path", path.display()))?;
     let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
     let result = (|| -> Result<()> {
         let f = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
         let mut w = BufWriter::new(f);
-        arr.write_npy(&mut w).with_context(|| format!("{}: write failed", tmp.display()))?;
+        arr.write_npy(&mut w)
+            .with_context(|| format!("{}: write failed", tmp.display()))?;
         w.flush()?;
         w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
         std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot rename into place", path.display()))

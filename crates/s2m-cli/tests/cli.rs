@@ -8,7 +8,10 @@ use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use s2m::core::testing::{Tolerance, assert_close, assert_rel_l2, fixtures_dir};
 
 fn s2m(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_s2m")).args(args).output().expect("spawn s2m")
+    Command::new(env!("CARGO_BIN_EXE_s2m"))
+        .args(args)
+        .output()
+        .expect("spawn s2m")
 }
 
 fn model() -> PathBuf {
@@ -20,7 +23,12 @@ fn p(path: &Path) -> &str {
 }
 
 fn write_wav(path: &Path, samples: &[f32], rate: u32) {
-    let spec = hound::WavSpec { channels: 1, sample_rate: rate, bits_per_sample: 16, sample_format: hound::SampleFormat::Int };
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: rate,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
     let mut w = hound::WavWriter::create(path, spec).expect("create wav");
     for &s in samples {
         w.write_sample((s * 32767.0).round() as i16).expect("write sample");
@@ -32,7 +40,8 @@ fn speechy(n: usize, rate: f32) -> Vec<f32> {
     (0..n)
         .map(|i| {
             let t = i as f32 / rate;
-            0.3 * (2.0 * std::f32::consts::PI * (140.0 + 60.0 * (3.0 * t).sin()) * t).sin() * (0.5 + 0.5 * (7.0 * t).sin())
+            0.3 * (2.0 * std::f32::consts::PI * (140.0 + 60.0 * (3.0 * t).sin()) * t).sin()
+                * (0.5 + 0.5 * (7.0 * t).sin())
         })
         .collect()
 }
@@ -46,13 +55,21 @@ fn fixture_tensor(file: &str, key: &str) -> (Vec<usize>, Vec<f32>) {
     let st = safetensors::SafeTensors::deserialize(&bytes).expect("parse fixture");
     let t = st.tensor(key).unwrap_or_else(|e| panic!("{file}: {key}: {e}"));
     assert_eq!(t.dtype(), safetensors::Dtype::F32, "{key} dtype");
-    let v = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let v = t
+        .data()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     (t.shape().to_vec(), v)
 }
 
 #[track_caller]
 fn assert_ok(out: &Output) {
-    assert!(out.status.success(), "s2m failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "s2m failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// A failing run: non-zero exit, exactly one line on stderr that mentions `needle`, no panic, no output.
@@ -61,7 +78,11 @@ fn assert_clean_failure(out: &Output, needle: &str, output_file: &Path) {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "exit code; stderr: {stderr}");
     assert!(!stderr.contains("panicked"), "panic: {stderr}");
-    assert_eq!(stderr.trim_end().lines().count(), 1, "one-line error expected, got: {stderr}");
+    assert_eq!(
+        stderr.trim_end().lines().count(),
+        1,
+        "one-line error expected, got: {stderr}"
+    );
     assert!(stderr.contains(needle), "error should mention {needle:?}: {stderr}");
     assert!(!output_file.exists(), "no output file may be written on failure");
     let leftovers: Vec<_> = std::fs::read_dir(output_file.parent().unwrap())
@@ -78,7 +99,22 @@ fn generate_writes_frames_by_129_and_is_seed_deterministic() {
     let wav = dir.path().join("speech.wav");
     write_wav(&wav, &speechy(22050, 22050.0), 22050); // 1 s → 30 frames
     let run = |seed: &str, out: &Path| {
-        assert_ok(&s2m(&["generate", p(&wav), "--model", p(&model()), "-o", p(out), "--sampler", "ddim", "--steps", "10", "--seed", seed, "--device", "cpu"]));
+        assert_ok(&s2m(&[
+            "generate",
+            p(&wav),
+            "--model",
+            p(&model()),
+            "-o",
+            p(out),
+            "--sampler",
+            "ddim",
+            "--steps",
+            "10",
+            "--seed",
+            seed,
+            "--device",
+            "cpu",
+        ]));
         read_npy(out)
     };
     let a = run("7", &dir.path().join("a.npy"));
@@ -89,7 +125,10 @@ fn generate_writes_frames_by_129_and_is_seed_deterministic() {
     assert_eq!(a, b, "same seed must give identical motion");
     assert_ne!(a, c, "another seed must give other motion");
     // Byte-identical files, too.
-    assert_eq!(std::fs::read(dir.path().join("a.npy")).unwrap(), std::fs::read(dir.path().join("b.npy")).unwrap());
+    assert_eq!(
+        std::fs::read(dir.path().join("a.npy")).unwrap(),
+        std::fs::read(dir.path().join("b.npy")).unwrap()
+    );
 }
 
 #[test]
@@ -98,7 +137,12 @@ fn generate_with_injected_noise_and_prosody_reproduces_pytorch() {
     let (_, wave) = fixture_tensor("samples.safetensors", "cli.wave");
     let wav = dir.path().join("cli.wav");
     // 32-bit float WAV keeps the fixture audio exact (only its length matters here).
-    let spec = hound::WavSpec { channels: 1, sample_rate: 16000, bits_per_sample: 32, sample_format: hound::SampleFormat::Float };
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: 16000,
+        bits_per_sample: 32,
+        sample_format: hound::SampleFormat::Float,
+    };
     let mut w = hound::WavWriter::create(&wav, spec).unwrap();
     for &s in &wave {
         w.write_sample(s).unwrap();
@@ -109,17 +153,44 @@ fn generate_with_injected_noise_and_prosody_reproduces_pytorch() {
     let (mshape, expected) = fixture_tensor("samples.safetensors", "ddim10_injected.motion");
     let noise_npy = dir.path().join("noise.npy");
     let prosody_npy = dir.path().join("prosody.npy");
-    Array3::from_shape_vec((nshape[0], nshape[1], nshape[2]), noise).unwrap().write_npy(std::fs::File::create(&noise_npy).unwrap()).unwrap();
-    Array1::from_vec(prosody).write_npy(std::fs::File::create(&prosody_npy).unwrap()).unwrap();
+    Array3::from_shape_vec((nshape[0], nshape[1], nshape[2]), noise)
+        .unwrap()
+        .write_npy(std::fs::File::create(&noise_npy).unwrap())
+        .unwrap();
+    Array1::from_vec(prosody)
+        .write_npy(std::fs::File::create(&prosody_npy).unwrap())
+        .unwrap();
     let out = dir.path().join("motion.npy");
     assert_ok(&s2m(&[
-        "generate", p(&wav), "--model", p(&model()), "-o", p(&out), "--sampler", "ddim", "--steps", "10", "--eta", "0",
-        "--noise", p(&noise_npy), "--prosody", p(&prosody_npy), "--device", "cpu",
+        "generate",
+        p(&wav),
+        "--model",
+        p(&model()),
+        "-o",
+        p(&out),
+        "--sampler",
+        "ddim",
+        "--steps",
+        "10",
+        "--eta",
+        "0",
+        "--noise",
+        p(&noise_npy),
+        "--prosody",
+        p(&prosody_npy),
+        "--device",
+        "cpu",
     ]));
     let got = read_npy(&out);
     assert_eq!(got.shape(), &mshape[..]);
     // SPEC §9: a DDIM-10 sample matches the original MDM to rel L2 ≤ 1e-4 (measured 3.2e-6).
-    assert_rel_l2("cli ddim10_injected motion", got.as_slice().unwrap(), &expected, &mshape, 1e-4);
+    assert_rel_l2(
+        "cli ddim10_injected motion",
+        got.as_slice().unwrap(),
+        &expected,
+        &mshape,
+        1e-4,
+    );
 }
 
 #[test]
@@ -165,8 +236,25 @@ fn bad_inputs_fail_cleanly_without_output() {
     write_wav(&empty, &[], 16000);
 
     let out = dir.path().join("out.npy");
-    for (wav, needle) in [(&truncated, "truncated.wav"), (&not_audio, "notes.wav"), (&empty, "empty.wav")] {
-        let r = s2m(&["generate", p(wav), "--model", p(&model()), "-o", p(&out), "--device", "cpu", "--steps", "2", "--sampler", "ddim"]);
+    for (wav, needle) in [
+        (&truncated, "truncated.wav"),
+        (&not_audio, "notes.wav"),
+        (&empty, "empty.wav"),
+    ] {
+        let r = s2m(&[
+            "generate",
+            p(wav),
+            "--model",
+            p(&model()),
+            "-o",
+            p(&out),
+            "--device",
+            "cpu",
+            "--steps",
+            "2",
+            "--sampler",
+            "ddim",
+        ]);
         assert_clean_failure(&r, needle, &out);
     }
 
@@ -179,9 +267,25 @@ fn bad_inputs_fail_cleanly_without_output() {
         st.tensors().into_iter().filter(|(k, _)| k != missing).collect();
     let broken = dir.path().join("broken.safetensors");
     safetensors::serialize_to_file(kept, meta.metadata().clone(), &broken).unwrap();
-    let r = s2m(&["generate", p(&good), "--model", p(&broken), "-o", p(&out), "--device", "cpu", "--steps", "2", "--sampler", "ddim"]);
+    let r = s2m(&[
+        "generate",
+        p(&good),
+        "--model",
+        p(&broken),
+        "-o",
+        p(&out),
+        "--device",
+        "cpu",
+        "--steps",
+        "2",
+        "--sampler",
+        "ddim",
+    ]);
     assert_clean_failure(&r, missing, &out);
-    assert!(String::from_utf8_lossy(&r.stderr).contains("broken.safetensors"), "error names the file");
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("broken.safetensors"),
+        "error names the file"
+    );
 }
 
 #[test]
@@ -193,7 +297,10 @@ fn unknown_flag_is_a_usage_error() {
 #[test]
 fn device_gpu_matches_device_cpu() {
     if let Err(e) = s2m::gpu::GpuContext::new(s2m::gpu::AdapterPolicy::AllowSoftware) {
-        assert!(std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1"), "S2M_REQUIRE_GPU=1 but: {e}");
+        assert!(
+            std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1"),
+            "S2M_REQUIRE_GPU=1 but: {e}"
+        );
         eprintln!("device_gpu_matches_device_cpu: skipped, no GPU adapter ({e})");
         return;
     }
@@ -204,8 +311,22 @@ fn device_gpu_matches_device_cpu() {
     for device in ["cpu", "gpu"] {
         let out = dir.path().join(format!("{device}.npy"));
         assert_ok(&s2m(&[
-            "generate", p(&wav), "--model", p(&model()), "-o", p(&out), "--sampler", "ddim", "--steps", "10", "--eta", "0.5",
-            "--seed", "11", "--device", device,
+            "generate",
+            p(&wav),
+            "--model",
+            p(&model()),
+            "-o",
+            p(&out),
+            "--sampler",
+            "ddim",
+            "--steps",
+            "10",
+            "--eta",
+            "0.5",
+            "--seed",
+            "11",
+            "--device",
+            device,
         ]));
         outs.push(read_npy(&out));
     }

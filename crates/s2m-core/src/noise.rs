@@ -70,11 +70,7 @@ fn pair(seed: u64, k: u64) -> (f64, f64) {
 /// the sine half).
 pub fn normal(seed: u64, g: u64) -> f32 {
     let (c, s) = pair(seed, g / 2);
-    if g.is_multiple_of(2) {
-        c as f32
-    } else {
-        s as f32
-    }
+    if g.is_multiple_of(2) { c as f32 } else { s as f32 }
 }
 
 /// Fill `out` with `normal(seed, start + i)` for i = 0..out.len(), computing each pair once.
@@ -155,15 +151,7 @@ mod tests {
 
     #[test]
     fn fill_matches_pointwise() {
-        for &(start, len) in &[
-            (0u64, 0usize),
-            (0, 1),
-            (0, 7),
-            (1, 1),
-            (1, 6),
-            (3, 9),
-            (1000, 33),
-        ] {
+        for &(start, len) in &[(0u64, 0usize), (0, 1), (0, 7), (1, 1), (1, 6), (3, 9), (1000, 33)] {
             let mut v = vec![f32::NAN; len];
             fill_normals(7, start, &mut v);
             for (i, &x) in v.iter().enumerate() {

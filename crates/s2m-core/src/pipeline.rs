@@ -188,14 +188,22 @@ pub fn load_16k(input: &AudioInput<'_>, downmix: Downmix) -> Result<Vec<f32>> {
             audio::resample_to_16k(&w)
         }
         AudioInput::Samples { samples, sample_rate } => {
-            let w = Waveform { samples: samples.to_vec(), sample_rate: *sample_rate };
+            let w = Waveform {
+                samples: samples.to_vec(),
+                sample_rate: *sample_rate,
+            };
             audio::resample_to_16k(&w)
         }
     }
 }
 
 /// Run the whole pipeline with the given sampler backend.
-pub fn generate(model: &Model, input: &AudioInput<'_>, opts: &GenerateOptions, sampler: &mut dyn Sampler) -> Result<Motion> {
+pub fn generate(
+    model: &Model,
+    input: &AudioInput<'_>,
+    opts: &GenerateOptions,
+    sampler: &mut dyn Sampler,
+) -> Result<Motion> {
     if opts.num_samples == 0 {
         return Err(Error::InvalidArgument("num_samples must be at least 1".into()));
     }
@@ -220,7 +228,10 @@ pub fn generate(model: &Model, input: &AudioInput<'_>, opts: &GenerateOptions, s
         Some(e) => {
             let want = model.config.denoiser.prosody_dim;
             if e.len() != want {
-                return Err(Error::InvalidArgument(format!("prosody vector has {} values, the model wants {want}", e.len())));
+                return Err(Error::InvalidArgument(format!(
+                    "prosody vector has {} values, the model wants {want}",
+                    e.len()
+                )));
             }
             if e.iter().any(|v| !v.is_finite()) {
                 return Err(Error::NonFinite("prosody vector".into()));
@@ -230,10 +241,17 @@ pub fn generate(model: &Model, input: &AudioInput<'_>, opts: &GenerateOptions, s
         None => model.prosody(&wave)?,
     };
     let b = opts.num_samples;
-    let prosody_batch = prosody.broadcast((b, prosody.len())).expect("broadcast of a row").to_owned();
+    let prosody_batch = prosody
+        .broadcast((b, prosody.len()))
+        .expect("broadcast of a row")
+        .to_owned();
     let schedule = model.schedule(opts)?;
     let guidance = opts.guidance.unwrap_or(model.config.diffusion.guidance_scale);
-    let noise = Noise { seed: opts.seed, x_t: opts.noise_x_t.clone(), z: opts.noise_z.clone() };
+    let noise = Noise {
+        seed: opts.seed,
+        x_t: opts.noise_x_t.clone(),
+        z: opts.noise_z.clone(),
+    };
     let req = SampleRequest {
         prosody: prosody_batch.view(),
         frames,
@@ -260,7 +278,10 @@ pub fn generate(model: &Model, input: &AudioInput<'_>, opts: &GenerateOptions, s
 pub fn denormalise(x0: &Array3<f32>, mean: &Array1<f32>, std: &Array1<f32>) -> Array3<f32> {
     let mut out = x0.clone();
     for mut row in out.lanes_mut(Axis(2)) {
-        ndarray::Zip::from(&mut row).and(std).and(mean).for_each(|v, &s, &m| *v = *v * s + m);
+        ndarray::Zip::from(&mut row)
+            .and(std)
+            .and(mean)
+            .for_each(|v, &s, &m| *v = *v * s + m);
     }
     out
 }

@@ -177,7 +177,13 @@ mod tests {
     #[test]
     #[should_panic(expected = "worst at [1, 0]")]
     fn assert_close_reports_worst() {
-        assert_close("x", &[0.0, 0.0, 5.0, 0.0], &[0.0, 0.0, 0.0, 0.0], &[2, 2], Tolerance::abs(1e-3));
+        assert_close(
+            "x",
+            &[0.0, 0.0, 5.0, 0.0],
+            &[0.0, 0.0, 0.0, 0.0],
+            &[2, 2],
+            Tolerance::abs(1e-3),
+        );
     }
 
     #[test]

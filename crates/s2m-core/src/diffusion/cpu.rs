@@ -11,12 +11,7 @@ use crate::{Error, Result};
 pub trait Denoise {
     /// `x_t [B, N, motion_dim]`, original timestep `t`, `prosody [B, prosody_dim]` →
     /// x0̂ `[B, N, motion_dim]`.
-    fn denoise(
-        &self,
-        x_t: ArrayView3<'_, f32>,
-        t: usize,
-        prosody: ArrayView2<'_, f32>,
-    ) -> Result<Array3<f32>>;
+    fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>>;
     /// Values per motion frame (129).
     fn motion_dim(&self) -> usize;
     /// Length E of a prosody embedding.
@@ -24,12 +19,7 @@ pub trait Denoise {
 }
 
 impl Denoise for crate::mdm::Mdm {
-    fn denoise(
-        &self,
-        x_t: ArrayView3<'_, f32>,
-        t: usize,
-        prosody: ArrayView2<'_, f32>,
-    ) -> Result<Array3<f32>> {
+    fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
         self.forward(x_t, t, prosody)
     }
     fn motion_dim(&self) -> usize {
@@ -157,12 +147,7 @@ mod tests {
     }
 
     impl Denoise for Toy {
-        fn denoise(
-            &self,
-            x_t: ArrayView3<'_, f32>,
-            t: usize,
-            prosody: ArrayView2<'_, f32>,
-        ) -> Result<Array3<f32>> {
+        fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
             self.calls.borrow_mut().push((t, x_t.shape()[0]));
             Ok(Array3::from_shape_fn(x_t.raw_dim(), |(b, n, d)| {
                 let psum: f32 = prosody.row(b).sum();
@@ -191,9 +176,7 @@ mod tests {
         let k = sched.len();
         let per = frames * dim;
         let psum = prosody.iter().sum::<f32>() as f64;
-        let mut x: Vec<f64> = (0..per as u64)
-            .map(|g| noise::normal(seed, g) as f64)
-            .collect();
+        let mut x: Vec<f64> = (0..per as u64).map(|g| noise::normal(seed, g) as f64).collect();
         for (i, j) in (0..k).rev().enumerate() {
             let t = sched.timesteps[j];
             let zrow = (1 + i) * per;
@@ -216,9 +199,7 @@ mod tests {
                     SamplerKind::Ddim { eta } => {
                         let (ab, abp) = (a.alphas_cumprod[j], a.alphas_cumprod_prev[j]);
                         let eps = (*xv / ab.sqrt() - x0) / (1.0 / ab - 1.0).sqrt();
-                        let sigma = eta as f64
-                            * ((1.0 - abp) / (1.0 - ab)).sqrt()
-                            * (1.0 - ab / abp).sqrt();
+                        let sigma = eta as f64 * ((1.0 - abp) / (1.0 - ab)).sqrt() * (1.0 - ab / abp).sqrt();
                         abp.sqrt() * x0 + (1.0 - abp - sigma * sigma).sqrt() * eps + sigma * z
                     }
                 };
@@ -233,17 +214,11 @@ mod tests {
         (num / den).sqrt()
     }
 
-    fn run(
-        spec: &str,
-        kind: SamplerKind,
-        guidance: f32,
-        seed: u64,
-    ) -> (Array3<f32>, Toy, Array2<f32>) {
+    fn run(spec: &str, kind: SamplerKind, guidance: f32, seed: u64) -> (Array3<f32>, Toy, Array2<f32>) {
         let (dim, e, frames) = (5usize, 3usize, 4usize);
         let toy = Toy::new(dim, e);
         let sched = SpacedSchedule::new(1000, &Spacing::parse(spec).unwrap()).unwrap();
-        let prosody =
-            Array2::from_shape_fn((2, e), |(b, i)| 0.3 * (b as f32 + 1.0) - 0.2 * i as f32);
+        let prosody = Array2::from_shape_fn((2, e), |(b, i)| 0.3 * (b as f32 + 1.0) - 0.2 * i as f32);
         let noise = Noise::from_seed(seed);
         let req = SampleRequest {
             prosody: prosody.view(),
@@ -343,9 +318,7 @@ mod tests {
         // inject exactly what the generator would draw: results must be identical
         let seed = 11u64;
         let per = frames * dim;
-        let xt = Array3::from_shape_fn((1, frames, dim), |(_, n, d)| {
-            noise::normal(seed, (n * dim + d) as u64)
-        });
+        let xt = Array3::from_shape_fn((1, frames, dim), |(_, n, d)| noise::normal(seed, (n * dim + d) as u64));
         let z = ndarray::Array4::from_shape_fn((1, 10, frames, dim), |(_, i, n, d)| {
             noise::normal(seed, ((1 + i) * per + n * dim + d) as u64)
         });

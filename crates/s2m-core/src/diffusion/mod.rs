@@ -81,18 +81,10 @@ impl Noise {
                 z.shape()
             )));
         }
-        if self
-            .x_t
-            .as_ref()
-            .is_some_and(|x| !x.iter().all(|v| v.is_finite()))
-        {
+        if self.x_t.as_ref().is_some_and(|x| !x.iter().all(|v| v.is_finite())) {
             return Err(Error::NonFinite("injected x_T".into()));
         }
-        if self
-            .z
-            .as_ref()
-            .is_some_and(|z| !z.iter().all(|v| v.is_finite()))
-        {
+        if self.z.as_ref().is_some_and(|z| !z.iter().all(|v| v.is_finite())) {
             return Err(Error::NonFinite("injected step noise".into()));
         }
         Ok(())
@@ -112,11 +104,7 @@ impl Noise {
     /// Write x_T of sample b into `out` (`frames·dim` values, frame-major).
     pub fn x_t_into(&self, b: usize, out: &mut [f32]) -> Result<()> {
         match &self.x_t {
-            Some(x) => copy_row(
-                (b < x.len_of(Axis(0))).then(|| x.index_axis(Axis(0), b)),
-                out,
-                "x_T",
-            ),
+            Some(x) => copy_row((b < x.len_of(Axis(0))).then(|| x.index_axis(Axis(0), b)), out, "x_T"),
             None => {
                 noise::fill_normals(noise::stream_seed(self.seed, b), 0, out);
                 Ok(())
@@ -128,9 +116,7 @@ impl Noise {
     /// (`frames·dim` values, frame-major): injected `z[b, K-1-j]`, or stream row `1 + (K-1-j)`.
     pub fn z_for(&self, b: usize, j: usize, steps: usize, out: &mut [f32]) -> Result<()> {
         if j >= steps {
-            return Err(Error::InvalidArgument(format!(
-                "step {j} of a {steps}-step schedule"
-            )));
+            return Err(Error::InvalidArgument(format!("step {j} of a {steps}-step schedule")));
         }
         let i = steps - 1 - j;
         match &self.z {
@@ -140,11 +126,7 @@ impl Noise {
             }
             None => {
                 let n = out.len() as u64;
-                noise::fill_normals(
-                    noise::stream_seed(self.seed, b),
-                    z_row(steps, j) as u64 * n,
-                    out,
-                );
+                noise::fill_normals(noise::stream_seed(self.seed, b), z_row(steps, j) as u64 * n, out);
                 Ok(())
             }
         }
@@ -235,8 +217,7 @@ impl SampleRequest<'_> {
         if !self.prosody.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite("prosody embedding".into()));
         }
-        self.noise
-            .validate(self.batch(), self.schedule.len(), self.frames, dim)
+        self.noise.validate(self.batch(), self.schedule.len(), self.frames, dim)
     }
 }
 
@@ -270,9 +251,7 @@ mod tests {
     #[test]
     fn injected_noise_and_mixing() {
         let xt = Array3::from_shape_fn((2, 3, 4), |(b, i, j)| (b * 100 + i * 10 + j) as f32);
-        let z = Array4::from_shape_fn((2, 5, 3, 4), |(b, s, i, j)| {
-            (b * 1000 + s * 100 + i * 10 + j) as f32
-        });
+        let z = Array4::from_shape_fn((2, 5, 3, 4), |(b, s, i, j)| (b * 1000 + s * 100 + i * 10 + j) as f32);
         let n = Noise {
             seed: 1,
             x_t: Some(xt.clone()),
@@ -284,13 +263,7 @@ mod tests {
         assert_eq!(n.x_t_for(1, 3, 4).unwrap(), xt.slice(s![1, .., ..]));
         let mut buf = vec![0f32; 12];
         n.z_for(1, 4, 5, &mut buf).unwrap(); // first in loop order
-        assert_eq!(
-            buf,
-            z.slice(s![1, 0, .., ..])
-                .iter()
-                .copied()
-                .collect::<Vec<_>>()
-        );
+        assert_eq!(buf, z.slice(s![1, 0, .., ..]).iter().copied().collect::<Vec<_>>());
         n.z_for(1, 0, 5, &mut buf).unwrap(); // last in loop order
         assert_eq!(buf[0], 1400.0);
         // x_T injected, z drawn at its stream position

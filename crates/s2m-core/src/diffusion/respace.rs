@@ -47,9 +47,7 @@ impl Spacing {
         }
         let num = |p: &str| -> Result<usize> {
             let p = p.trim();
-            let v: usize = p
-                .parse()
-                .map_err(|_| bad(&format!("{p:?} is not a step count")))?;
+            let v: usize = p.parse().map_err(|_| bad(&format!("{p:?} is not a step count")))?;
             if v == 0 {
                 return Err(bad("a step count of 0"));
             }
@@ -79,10 +77,7 @@ impl Spacing {
                 }
                 // len(range(0, T, s)) = ceil(T / s)
                 if let Some(stride) = (1..steps).find(|&s| steps.div_ceil(s) == k) {
-                    return Ok((
-                        (0..steps).step_by(stride).collect(),
-                        SpacingRule::DdimStride { stride },
-                    ));
+                    return Ok(((0..steps).step_by(stride).collect(), SpacingRule::DdimStride { stride }));
                 }
                 log::info!(
                     "timestep spacing ddim{k}: no stride gives exactly {k} of {steps} steps; \
@@ -116,9 +111,7 @@ impl std::fmt::Display for Spacing {
 /// cur = 0, stride, 2·stride, … (float64 accumulation), stride = 1 if c ≤ 1 else (L-1)/(c-1).
 fn sections(steps: usize, counts: &[usize]) -> Result<Vec<usize>> {
     if counts.is_empty() {
-        return Err(Error::InvalidArgument(
-            "timestep spacing: no sections".into(),
-        ));
+        return Err(Error::InvalidArgument("timestep spacing: no sections".into()));
     }
     let n = counts.len();
     let (size_per, extra) = (steps / n, steps % n);
@@ -182,16 +175,10 @@ impl SpacedSchedule {
     }
 
     /// Respace a base schedule to an explicit, strictly increasing list of kept steps.
-    pub fn from_timesteps(
-        base_betas: &[f64],
-        timesteps: Vec<usize>,
-        rule: SpacingRule,
-    ) -> Result<Self> {
+    pub fn from_timesteps(base_betas: &[f64], timesteps: Vec<usize>, rule: SpacingRule) -> Result<Self> {
         let t = base_betas.len();
         if timesteps.is_empty() {
-            return Err(Error::InvalidArgument(
-                "timestep spacing: no steps kept".into(),
-            ));
+            return Err(Error::InvalidArgument("timestep spacing: no steps kept".into()));
         }
         if timesteps.windows(2).any(|w| w[0] >= w[1]) || timesteps[timesteps.len() - 1] >= t {
             return Err(Error::InvalidArgument(format!(
@@ -239,10 +226,7 @@ mod tests {
     fn parse_forms() {
         assert_eq!(Spacing::parse("ddim10").unwrap(), Spacing::Ddim(10));
         assert_eq!(Spacing::parse("25").unwrap(), Spacing::Sections(vec![25]));
-        assert_eq!(
-            Spacing::parse("10, 15").unwrap(),
-            Spacing::Sections(vec![10, 15])
-        );
+        assert_eq!(Spacing::parse("10, 15").unwrap(), Spacing::Sections(vec![10, 15]));
         for bad in [
             "", " ", "ddim", "ddim0", "0", "10,,5", "10,0", "x", "-3", "ddimx", "1.5",
         ] {

@@ -79,24 +79,16 @@ impl ScheduleArrays {
     /// Derive every array from β. β must be non-empty, finite and in (0, 1].
     pub fn from_betas(betas: Vec<f64>) -> Result<Self> {
         if betas.is_empty() {
-            return Err(Error::InvalidArgument(
-                "diffusion schedule: no steps".into(),
-            ));
+            return Err(Error::InvalidArgument("diffusion schedule: no steps".into()));
         }
-        if let Some((i, b)) = betas
-            .iter()
-            .enumerate()
-            .find(|&(_, &b)| !(b > 0.0 && b <= 1.0))
-        {
+        if let Some((i, b)) = betas.iter().enumerate().find(|&(_, &b)| !(b > 0.0 && b <= 1.0)) {
             return Err(Error::InvalidArgument(format!(
                 "diffusion schedule: beta[{i}] = {b} is not in (0, 1]"
             )));
         }
         let alphas: Vec<f64> = betas.iter().map(|&b| 1.0 - b).collect();
         let ac = alphas_cumprod(&betas);
-        let acp: Vec<f64> = std::iter::once(1.0)
-            .chain(ac[..ac.len() - 1].iter().copied())
-            .collect();
+        let acp: Vec<f64> = std::iter::once(1.0).chain(ac[..ac.len() - 1].iter().copied()).collect();
         let n = betas.len();
         let mut pv = Vec::with_capacity(n);
         let mut c1 = Vec::with_capacity(n);
@@ -171,29 +163,16 @@ mod tests {
         let s = ScheduleArrays::from_betas(cosine_betas(1000)).unwrap();
         assert_eq!(s.alphas_cumprod_prev[0], 1.0);
         assert_eq!(s.posterior_variance[0], 0.0);
-        assert_eq!(
-            s.posterior_log_variance_clipped[0],
-            s.posterior_variance[1].ln()
-        );
-        assert_eq!(
-            s.posterior_log_variance_clipped[1],
-            s.posterior_variance[1].ln()
-        );
+        assert_eq!(s.posterior_log_variance_clipped[0], s.posterior_variance[1].ln());
+        assert_eq!(s.posterior_log_variance_clipped[1], s.posterior_variance[1].ln());
         for i in [0usize, 1, 500, 999] {
             // (√(1/ᾱ))² - 1 = (√(1/ᾱ - 1))²
             let lhs = s.sqrt_recip_alphas_cumprod[i].powi(2) - 1.0;
             let rhs = s.sqrt_recipm1_alphas_cumprod[i].powi(2);
-            assert!(
-                (lhs - rhs).abs() <= 1e-9 * rhs.abs().max(1.0),
-                "i {i}: {lhs} vs {rhs}"
-            );
+            assert!((lhs - rhs).abs() <= 1e-9 * rhs.abs().max(1.0), "i {i}: {lhs} vs {rhs}");
             // noise-free x_t = √ᾱ_t·x0 has posterior mean √ᾱ_{t-1}·x0: coef1 + coef2·√ᾱ_t = √ᾱ_{t-1}
-            let m =
-                s.posterior_mean_coef1[i] + s.posterior_mean_coef2[i] * s.alphas_cumprod[i].sqrt();
-            assert!(
-                (m - s.alphas_cumprod_prev[i].sqrt()).abs() < 1e-9,
-                "i {i}: {m}"
-            );
+            let m = s.posterior_mean_coef1[i] + s.posterior_mean_coef2[i] * s.alphas_cumprod[i].sqrt();
+            assert!((m - s.alphas_cumprod_prev[i].sqrt()).abs() < 1e-9, "i {i}: {m}");
         }
     }
 

@@ -180,10 +180,7 @@ mod tests {
             panic!()
         };
         let want = s.arrays.posterior_variance[5].sqrt();
-        assert!(
-            (sigma as f64 - want).abs() < 1e-5 * want,
-            "{sigma} vs {want}"
-        );
+        assert!((sigma as f64 - want).abs() < 1e-5 * want, "{sigma} vs {want}");
         // last step: ᾱ_prev = 1 → σ = 0, dir = 0, x_prev = x0̂
         let c = coefs(&s, SamplerKind::Ddim { eta: 0.5 }, 0);
         let StepCoefs::Ddim {

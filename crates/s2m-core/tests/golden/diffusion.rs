@@ -3,9 +3,7 @@
 
 use ndarray::{Array2, Array3, Array4, Axis};
 use s2m_core::config::ModelConfig;
-use s2m_core::diffusion::{
-    CpuSampler, Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, Spacing,
-};
+use s2m_core::diffusion::{CpuSampler, Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, Spacing};
 use s2m_core::mdm::Mdm;
 use s2m_core::noise;
 use s2m_core::testing::{assert_rel_l2, diff, fixtures_dir};
@@ -66,28 +64,18 @@ fn schedule_arrays_match_reference() {
     ] {
         let s = SpacedSchedule::new(1000, &spacing).unwrap();
         let ts: Vec<i64> = s.timesteps.iter().map(|&t| t as i64).collect();
-        assert_eq!(
-            ts,
-            i64s(&f, &format!("{name}.timesteps")),
-            "{name}.timesteps"
-        );
+        assert_eq!(ts, i64s(&f, &format!("{name}.timesteps")), "{name}.timesteps");
         let a = &s.arrays;
         for (key, ours) in [
             ("betas", &a.betas),
             ("alphas_cumprod", &a.alphas_cumprod),
             ("alphas_cumprod_prev", &a.alphas_cumprod_prev),
             ("posterior_variance", &a.posterior_variance),
-            (
-                "posterior_log_variance_clipped",
-                &a.posterior_log_variance_clipped,
-            ),
+            ("posterior_log_variance_clipped", &a.posterior_log_variance_clipped),
             ("posterior_mean_coef1", &a.posterior_mean_coef1),
             ("posterior_mean_coef2", &a.posterior_mean_coef2),
             ("sqrt_recip_alphas_cumprod", &a.sqrt_recip_alphas_cumprod),
-            (
-                "sqrt_recipm1_alphas_cumprod",
-                &a.sqrt_recipm1_alphas_cumprod,
-            ),
+            ("sqrt_recipm1_alphas_cumprod", &a.sqrt_recipm1_alphas_cumprod),
         ] {
             let want = f64s(&f, &format!("{name}.{key}"));
             let (r, i) = max_rel(ours, &want);
@@ -137,8 +125,7 @@ fn noise_head_matches_reference() {
 fn tiny() -> (Mdm, ModelConfig) {
     let file = fixture("model_tiny.safetensors");
     let cfg = ModelConfig::from_weights(&file).unwrap_or_else(|e| panic!("{e}"));
-    let mdm =
-        Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap_or_else(|e| panic!("{e}"));
+    let mdm = Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap_or_else(|e| panic!("{e}"));
     (mdm, cfg)
 }
 
@@ -154,17 +141,10 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
     let schedule = SpacedSchedule::new(cfg.diffusion.steps, &spacing).unwrap();
     let noise = if injected {
         let (nshape, v) = f32s(&f, &format!("{run}.noise"));
-        assert_eq!(
-            nshape,
-            [schedule.len() + 1, frames, dim],
-            "{run}.noise shape"
-        );
+        assert_eq!(nshape, [schedule.len() + 1, frames, dim], "{run}.noise shape");
         let all = Array3::from_shape_vec((schedule.len() + 1, frames, dim), v).unwrap();
         let x_t = all.index_axis(Axis(0), 0).to_owned().insert_axis(Axis(0));
-        let z: Array4<f32> = all
-            .slice(ndarray::s![1.., .., ..])
-            .to_owned()
-            .insert_axis(Axis(0));
+        let z: Array4<f32> = all.slice(ndarray::s![1.., .., ..]).to_owned().insert_axis(Axis(0));
         Noise {
             seed: 0,
             x_t: Some(x_t),
@@ -202,13 +182,7 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
         .collect();
     let (_, want_motion) = f32s(&f, &format!("{run}.motion"));
     // metric: rel L2 of x0·std + mean vs PyTorch; bar 1e-4 (SPEC §9)
-    assert_rel_l2(
-        &format!("{run}.motion"),
-        &motion,
-        &want_motion,
-        &shape,
-        1e-4,
-    );
+    assert_rel_l2(&format!("{run}.motion"), &motion, &want_motion, &shape, 1e-4);
 }
 
 #[test]
@@ -218,12 +192,7 @@ fn sample_ddpm1000() {
 
 #[test]
 fn sample_ddim50_eta0() {
-    check_run(
-        "ddim50_eta0",
-        Spacing::Ddim(50),
-        SamplerKind::Ddim { eta: 0.0 },
-        false,
-    );
+    check_run("ddim50_eta0", Spacing::Ddim(50), SamplerKind::Ddim { eta: 0.0 }, false);
 }
 
 #[test]
