@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use s2m_gpu::testing::{paper_config, random_mdm, tiny_config};
+use s2m_core::testing::{paper_config, random_mdm, tiny_config};
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, Shape};
 
 fn flag(name: &str) -> bool {

@@ -42,7 +42,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
         downmix: DownmixArg,
     },
-    /// Write the prosody vector [E] the encoder computes for a WAV file.
+    /// Write the prosody vector (length E) the encoder computes for a WAV file.
     Prosody {
         audio: PathBuf,
         #[arg(long)]
@@ -91,7 +91,7 @@ struct GenerateArgs {
     /// Injected noise .npy: x_T [frames, 129], or [K+1, frames, 129] = x_T then each step's z.
     #[arg(long)]
     noise: Option<PathBuf>,
-    /// Prosody vector .npy [E] to use instead of the encoder's output.
+    /// Prosody vector .npy (length E) to use instead of the encoder's output.
     #[arg(long)]
     prosody: Option<PathBuf>,
     /// Where to run the sampler. auto: a hardware GPU if there is one, else the CPU.

@@ -14,6 +14,15 @@ fn s2m(args: &[&str]) -> Output {
         .expect("spawn s2m")
 }
 
+/// `s2m generate WAV --model MODEL -o OUT`, then each `(option, value)` of `opts`.
+fn generate(wav: &Path, model: &Path, out: &Path, opts: &[(&str, &str)]) -> Output {
+    let mut args = vec!["generate", p(wav), "--model", p(model), "-o", p(out)];
+    for &(option, value) in opts {
+        args.extend([option, value]);
+    }
+    s2m(&args)
+}
+
 fn model() -> PathBuf {
     fixtures_dir().join("model_tiny.safetensors")
 }
@@ -99,22 +108,17 @@ fn generate_writes_frames_by_129_and_is_seed_deterministic() {
     let wav = dir.path().join("speech.wav");
     write_wav(&wav, &speechy(22050, 22050.0), 22050); // 1 s → 30 frames
     let run = |seed: &str, out: &Path| {
-        assert_ok(&s2m(&[
-            "generate",
-            p(&wav),
-            "--model",
-            p(&model()),
-            "-o",
-            p(out),
-            "--sampler",
-            "ddim",
-            "--steps",
-            "10",
-            "--seed",
-            seed,
-            "--device",
-            "cpu",
-        ]));
+        assert_ok(&generate(
+            &wav,
+            &model(),
+            out,
+            &[
+                ("--sampler", "ddim"),
+                ("--steps", "10"),
+                ("--seed", seed),
+                ("--device", "cpu"),
+            ],
+        ));
         read_npy(out)
     };
     let a = run("7", &dir.path().join("a.npy"));
@@ -161,26 +165,19 @@ fn generate_with_injected_noise_and_prosody_reproduces_pytorch() {
         .write_npy(std::fs::File::create(&prosody_npy).unwrap())
         .unwrap();
     let out = dir.path().join("motion.npy");
-    assert_ok(&s2m(&[
-        "generate",
-        p(&wav),
-        "--model",
-        p(&model()),
-        "-o",
-        p(&out),
-        "--sampler",
-        "ddim",
-        "--steps",
-        "10",
-        "--eta",
-        "0",
-        "--noise",
-        p(&noise_npy),
-        "--prosody",
-        p(&prosody_npy),
-        "--device",
-        "cpu",
-    ]));
+    assert_ok(&generate(
+        &wav,
+        &model(),
+        &out,
+        &[
+            ("--sampler", "ddim"),
+            ("--steps", "10"),
+            ("--eta", "0"),
+            ("--noise", p(&noise_npy)),
+            ("--prosody", p(&prosody_npy)),
+            ("--device", "cpu"),
+        ],
+    ));
     let got = read_npy(&out);
     assert_eq!(got.shape(), &mshape[..]);
     // SPEC §9: a DDIM-10 sample matches the original MDM to rel L2 ≤ 1e-4 (measured 3.2e-6).
@@ -236,25 +233,14 @@ fn bad_inputs_fail_cleanly_without_output() {
     write_wav(&empty, &[], 16000);
 
     let out = dir.path().join("out.npy");
+    // the options of a short CPU run
+    const QUICK: &[(&str, &str)] = &[("--device", "cpu"), ("--steps", "2"), ("--sampler", "ddim")];
     for (wav, needle) in [
         (&truncated, "truncated.wav"),
         (&not_audio, "notes.wav"),
         (&empty, "empty.wav"),
     ] {
-        let r = s2m(&[
-            "generate",
-            p(wav),
-            "--model",
-            p(&model()),
-            "-o",
-            p(&out),
-            "--device",
-            "cpu",
-            "--steps",
-            "2",
-            "--sampler",
-            "ddim",
-        ]);
+        let r = generate(wav, &model(), &out, QUICK);
         assert_clean_failure(&r, needle, &out);
     }
 
@@ -267,20 +253,7 @@ fn bad_inputs_fail_cleanly_without_output() {
         st.tensors().into_iter().filter(|(k, _)| k != missing).collect();
     let broken = dir.path().join("broken.safetensors");
     safetensors::serialize_to_file(kept, meta.metadata().clone(), &broken).unwrap();
-    let r = s2m(&[
-        "generate",
-        p(&good),
-        "--model",
-        p(&broken),
-        "-o",
-        p(&out),
-        "--device",
-        "cpu",
-        "--steps",
-        "2",
-        "--sampler",
-        "ddim",
-    ]);
+    let r = generate(&good, &broken, &out, QUICK);
     assert_clean_failure(&r, missing, &out);
     assert!(
         String::from_utf8_lossy(&r.stderr).contains("broken.safetensors"),
@@ -310,24 +283,18 @@ fn device_gpu_matches_device_cpu() {
     let mut outs = Vec::new();
     for device in ["cpu", "gpu"] {
         let out = dir.path().join(format!("{device}.npy"));
-        assert_ok(&s2m(&[
-            "generate",
-            p(&wav),
-            "--model",
-            p(&model()),
-            "-o",
-            p(&out),
-            "--sampler",
-            "ddim",
-            "--steps",
-            "10",
-            "--eta",
-            "0.5",
-            "--seed",
-            "11",
-            "--device",
-            device,
-        ]));
+        assert_ok(&generate(
+            &wav,
+            &model(),
+            &out,
+            &[
+                ("--sampler", "ddim"),
+                ("--steps", "10"),
+                ("--eta", "0.5"),
+                ("--seed", "11"),
+                ("--device", device),
+            ],
+        ));
         outs.push(read_npy(&out));
     }
     assert_eq!(outs[0].shape(), outs[1].shape());

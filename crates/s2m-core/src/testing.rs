@@ -1,9 +1,25 @@
-//! Comparison helpers shared by every parity and golden test (CPU vs PyTorch, GPU vs CPU).
+//! Test, bench and report support shared by every crate (nothing in the inference path calls
+//! it):
 //!
-//! Public (not `cfg(test)`) so that the integration tests of all crates use one
-//! definition; nothing in the inference path calls it.
+//! - comparison helpers for the parity and golden tests (CPU vs PyTorch, GPU vs CPU):
+//!   [`Tolerance`], [`assert_close`], [`assert_nmse`], [`assert_rel_l2`], [`diff`],
+//!   [`fixtures_dir`];
+//! - random-weight models built straight into the structs, for tests that compare two paths
+//!   on the same weights and for benches: [`Rng`], [`random_mdm`], [`random_ecapa`], and the
+//!   configurations they use ([`denoiser_config`], [`tiny_config`], [`paper_config`],
+//!   [`ecapa_base_config`]).
+//!
+//! Public (not `cfg(test)`) so that the tests, benches and examples of all crates use one
+//! definition.
 
 use std::fmt::Write as _;
+
+use ndarray::{Array1, Array2, Array3};
+
+use crate::config::{DenoiserConfig, EcapaConfig};
+use crate::ecapa_tdnn::{AttentiveStatisticsPooling, EcapaTdnn, Res2NetBlock, SeBlock, SeRes2NetBlock, TdnnBlock};
+use crate::mdm::{InputProcess, Mdm, MultiheadAttention, OutputProcess, TimestepEmbedder, TransformerEncoderLayer};
+use crate::ops::{Conv1d, LayerNorm, Linear, positional_encoding};
 
 /// Element-wise tolerance: `actual` passes at element i when
 ///
@@ -162,6 +178,201 @@ pub fn fixtures_dir() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures")
 }
 
+// ---------------------------------------------------------------- random-weight models
+
+/// A denoiser config (motion 129, max_len 5000, LayerNorm eps 1e-5, GELU, dropout 0.1).
+pub fn denoiser_config(d: usize, heads: usize, layers: usize, ff: usize, prosody: usize) -> DenoiserConfig {
+    DenoiserConfig {
+        motion_dim: 129,
+        latent_dim: d,
+        num_heads: heads,
+        num_layers: layers,
+        ff_size: ff,
+        dropout: 0.1,
+        activation: "gelu".into(),
+        prosody_dim: prosody,
+        max_len: 5000,
+        layer_norm_eps: 1e-5,
+    }
+}
+
+/// The tiny preset's denoiser shape (d 32, 2 heads, 2 layers, ff 64, prosody 16).
+pub fn tiny_config() -> DenoiserConfig {
+    denoiser_config(32, 2, 2, 64, 16)
+}
+
+/// The paper's denoiser (d 512, 4 heads, 8 layers, ff 1024, prosody 512).
+pub fn paper_config() -> DenoiserConfig {
+    denoiser_config(512, 4, 8, 1024, 512)
+}
+
+/// SeamlessExpressive's base ECAPA-TDNN (SPEC §2: 7,177,408 parameters).
+pub fn ecapa_base_config() -> EcapaConfig {
+    EcapaConfig {
+        input_dim: 80,
+        channels: vec![512, 512, 512, 512, 1536],
+        kernel_sizes: vec![5, 3, 3, 3, 1],
+        dilations: vec![1, 2, 3, 4, 1],
+        res2net_scale: 8,
+        se_channels: 128,
+        attention_channels: 128,
+        global_context: true,
+        embed_dim: 512,
+        eps: 1e-12,
+    }
+}
+
+/// Deterministic standard normals from the portable generator ([`crate::noise::normal`]),
+/// drawn in order `k = 1, 2, ...`, and random layers built from them.
+#[derive(Debug)]
+pub struct Rng {
+    seed: u64,
+    k: u64,
+}
+
+impl Rng {
+    /// A stream with this seed.
+    pub fn new(seed: u64) -> Self {
+        Self { seed, k: 0 }
+    }
+    /// The next standard normal.
+    pub fn normal(&mut self) -> f32 {
+        self.k += 1;
+        crate::noise::normal(self.seed, self.k)
+    }
+    /// `[n]` normals × `scale`.
+    pub fn a1(&mut self, n: usize, scale: f32) -> Array1<f32> {
+        Array1::from_shape_fn(n, |_| self.normal() * scale)
+    }
+    /// `[r, c]` normals × `scale`.
+    pub fn a2(&mut self, r: usize, c: usize, scale: f32) -> Array2<f32> {
+        Array2::from_shape_fn((r, c), |_| self.normal() * scale)
+    }
+    /// `[a, b, c]` normals × `scale`.
+    pub fn a3(&mut self, a: usize, b: usize, c: usize, scale: f32) -> Array3<f32> {
+        Array3::from_shape_fn((a, b, c), |_| self.normal() * scale)
+    }
+    /// A Linear(i, o) with weights ~ N(0, 1/i) and biases ~ N(0, 0.01).
+    pub fn linear(&mut self, i: usize, o: usize) -> Linear {
+        Linear {
+            weight: self.a2(o, i, 1.0 / (i as f32).sqrt()),
+            bias: self.a1(o, 0.1),
+        }
+    }
+    /// A LayerNorm(d) with γ ≈ 1, β ≈ 0 (± 0.1).
+    pub fn norm(&mut self, d: usize, eps: f64) -> LayerNorm {
+        LayerNorm {
+            weight: self.a1(d, 0.1).mapv(|v| 1.0 + v),
+            bias: self.a1(d, 0.1),
+            eps,
+        }
+    }
+    /// A Conv1d(i, o, kernel k, dilation d, "same" padding) with weights ~ N(0, 1/(i·k)) and
+    /// biases ~ N(0, 0.01).
+    pub fn conv(&mut self, i: usize, o: usize, k: usize, d: usize) -> Conv1d {
+        let scale = 1.0 / ((i * k) as f32).sqrt();
+        Conv1d {
+            weight: Array3::from_shape_fn((o, i, k), |_| self.normal() * scale),
+            bias: self.a1(o, 0.1),
+            dilation: d,
+            padding: d * (k - 1) / 2,
+        }
+    }
+    /// A TDNN block: [`Rng::conv`] then [`Rng::norm`].
+    pub fn tdnn(&mut self, i: usize, o: usize, k: usize, d: usize, eps: f64) -> TdnnBlock {
+        TdnnBlock {
+            conv: self.conv(i, o, k, d),
+            norm: self.norm(o, eps),
+        }
+    }
+}
+
+/// A random MDM of `cfg`, built directly into the struct (PyTorch-like init scales).
+pub fn random_mdm(cfg: DenoiserConfig, seed: u64) -> Mdm {
+    let mut r = Rng::new(seed);
+    let (d, m, e, ff, eps) = (
+        cfg.latent_dim,
+        cfg.motion_dim,
+        cfg.prosody_dim,
+        cfg.ff_size,
+        cfg.layer_norm_eps,
+    );
+    let layers = (0..cfg.num_layers)
+        .map(|_| TransformerEncoderLayer {
+            self_attn: MultiheadAttention {
+                in_proj_weight: r.a2(3 * d, d, 1.0 / (d as f32).sqrt()),
+                in_proj_bias: r.a1(3 * d, 0.1),
+                out_proj: r.linear(d, d),
+                num_heads: cfg.num_heads,
+            },
+            linear1: r.linear(d, ff),
+            linear2: r.linear(ff, d),
+            norm1: r.norm(d, eps),
+            norm2: r.norm(d, eps),
+        })
+        .collect();
+    Mdm {
+        input_process: InputProcess {
+            pose_embedding: r.linear(m, d),
+        },
+        embed_timestep: TimestepEmbedder {
+            time_embed_0: r.linear(d, d),
+            time_embed_2: r.linear(d, d),
+        },
+        embed_prosody: r.linear(e, d),
+        layers,
+        output_process: OutputProcess {
+            pose_final: r.linear(d, m),
+        },
+        pe: positional_encoding(cfg.max_len, d),
+        cfg,
+    }
+}
+
+/// A random ECAPA-TDNN of `cfg`, built directly into the struct with the shapes
+/// [`EcapaTdnn::load`] expects.
+pub fn random_ecapa(cfg: EcapaConfig, seed: u64) -> EcapaTdnn {
+    let mut r = Rng::new(seed);
+    let (ch, k, d, eps) = (&cfg.channels, &cfg.kernel_sizes, &cfg.dilations, cfg.eps);
+    let n = ch.len();
+    let se_blocks = (1..n - 1)
+        .map(|i| {
+            let c = ch[i] / cfg.res2net_scale;
+            SeRes2NetBlock {
+                tdnn1: r.tdnn(ch[i - 1], ch[i], 1, 1, eps),
+                res2net_block: Res2NetBlock {
+                    blocks: (0..cfg.res2net_scale - 1)
+                        .map(|_| r.tdnn(c, c, k[i], d[i], eps))
+                        .collect(),
+                    scale: cfg.res2net_scale,
+                },
+                tdnn2: r.tdnn(ch[i], ch[i], 1, 1, eps),
+                se_block: SeBlock {
+                    conv1: r.conv(ch[i], cfg.se_channels, 1, 1),
+                    conv2: r.conv(cfg.se_channels, ch[i], 1, 1),
+                },
+                shortcut: (ch[i - 1] != ch[i]).then(|| r.conv(ch[i - 1], ch[i], 1, 1)),
+            }
+        })
+        .collect();
+    let c = ch[n - 1];
+    let asp_in = if cfg.global_context { 3 * c } else { c };
+    EcapaTdnn {
+        blocks0: r.tdnn(cfg.input_dim, ch[0], k[0], d[0], eps),
+        se_blocks,
+        mfa: r.tdnn(c, c, k[n - 1], d[n - 1], eps),
+        asp: AttentiveStatisticsPooling {
+            tdnn: r.tdnn(asp_in, cfg.attention_channels, 1, 1, eps),
+            conv: r.conv(cfg.attention_channels, c, 1, 1),
+            global_context: cfg.global_context,
+            eps,
+        },
+        asp_norm: r.norm(2 * c, eps),
+        fc: r.conv(2 * c, cfg.embed_dim, 1, 1),
+        cfg,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -184,6 +395,47 @@ mod tests {
             &[2, 2],
             Tolerance::abs(1e-3),
         );
+    }
+
+    #[test]
+    fn random_models_are_deterministic_and_run() {
+        let mdm = random_mdm(tiny_config(), 1);
+        let again = random_mdm(tiny_config(), 1);
+        assert_eq!(mdm.embed_prosody.weight, again.embed_prosody.weight);
+        assert_ne!(
+            mdm.embed_prosody.weight,
+            random_mdm(tiny_config(), 2).embed_prosody.weight
+        );
+        let mut r = Rng::new(3);
+        let x = r.a3(2, 5, 129, 1.0);
+        let p = r.a2(2, 16, 0.3);
+        let y = mdm.forward(x.view(), 10, p.view()).unwrap();
+        assert!(y.iter().all(|v| v.is_finite()));
+        // a small encoder with a shortcut (16 → 24 channels) and without global context
+        let cfg = EcapaConfig {
+            input_dim: 80,
+            channels: vec![16, 24, 24, 48],
+            kernel_sizes: vec![5, 3, 3, 1],
+            dilations: vec![1, 2, 3, 1],
+            res2net_scale: 4,
+            se_channels: 8,
+            attention_channels: 8,
+            global_context: false,
+            embed_dim: 12,
+            eps: 1e-12,
+        };
+        cfg.validate().unwrap();
+        let enc = random_ecapa(cfg, 4);
+        assert!(enc.se_blocks[0].shortcut.is_some() && enc.se_blocks[1].shortcut.is_none());
+        let e = enc.forward(r.a2(40, 80, 1.0).view()).unwrap();
+        assert_eq!(e.len(), 12);
+        assert!(e.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn random_base_ecapa_has_the_spec_parameter_count() {
+        // SPEC §2: SeamlessExpressive's base encoder has 7,177,408 parameters
+        assert_eq!(random_ecapa(ecapa_base_config(), 5).n_params(), 7_177_408);
     }
 
     #[test]

@@ -12,8 +12,8 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
+use s2m_core::testing::{paper_config, random_mdm, tiny_config};
 use s2m_gpu::kernels::Dispatch;
-use s2m_gpu::testing::{paper_config, random_mdm, tiny_config};
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuSampler, Result};
 
 fn env_usize(name: &str, default: usize) -> usize {

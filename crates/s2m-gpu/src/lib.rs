@@ -22,7 +22,6 @@ pub mod kernels;
 pub mod ops;
 pub mod sampler;
 pub mod shaders;
-pub mod testing;
 pub mod weights;
 
 pub use context::{AdapterPolicy, Counters, GpuContext, is_software, select_adapter};

@@ -9,14 +9,14 @@
 
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
-use ndarray::{Array2, Array3, Axis, s};
-use s2m_core::config::DenoiserConfig;
+use ndarray::{Array2, Array3, ArrayView2, Axis, s};
 use s2m_core::diffusion::{CpuSampler, Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, Spacing, StepCoefs};
 use s2m_core::mdm::Mdm;
 use s2m_core::ops;
-use s2m_core::testing::{Tolerance, assert_close, assert_nmse, assert_rel_l2, diff, fixtures_dir};
+use s2m_core::testing::{
+    Rng, Tolerance, assert_close, assert_nmse, assert_rel_l2, denoiser_config, diff, fixtures_dir, random_mdm,
+};
 use s2m_gpu::kernels::{Act, Kernel, StepParams};
-use s2m_gpu::testing::{Rng, random_mdm};
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, shaders};
 
 // ---------------------------------------------------------------- no GPU needed
@@ -110,21 +110,6 @@ fn gpu(test: &str) -> Option<(MutexGuard<'static, ()>, Arc<GpuContext>)> {
     }
 }
 
-/// Extra shapes on top of [`s2m_gpu::testing::Rng`].
-trait Rng3 {
-    fn a3(&mut self, a: usize, b: usize, c: usize, scale: f32) -> Array3<f32>;
-}
-
-impl Rng3 for Rng {
-    fn a3(&mut self, a: usize, b: usize, c: usize, scale: f32) -> Array3<f32> {
-        Array3::from_shape_fn((a, b, c), |_| self.normal() * scale)
-    }
-}
-
-fn tiny_cfg(d: usize, heads: usize, layers: usize, ff: usize, e: usize) -> DenoiserConfig {
-    s2m_gpu::testing::denoiser_config(d, heads, layers, ff, e)
-}
-
 /// [`assert_nmse`] that also prints the measured NMSE and max abs error (for the report).
 #[track_caller]
 fn nmse_bar(name: &str, got: &[f32], want: &[f32], shape: &[usize], bar: f64) {
@@ -134,6 +119,24 @@ fn nmse_bar(name: &str, got: &[f32], want: &[f32], shape: &[usize], bar: f64) {
         d.nmse, d.rel_l2, d.max_abs
     );
     assert_nmse(name, got, want, shape, bar);
+}
+
+/// [`nmse_bar`] on two arrays of one shape.
+#[track_caller]
+fn nmse_arrays<D: ndarray::Dimension>(
+    name: &str,
+    got: &ndarray::Array<f32, D>,
+    want: &ndarray::Array<f32, D>,
+    bar: f64,
+) {
+    assert_eq!(got.shape(), want.shape(), "{name}: shape");
+    nmse_bar(
+        name,
+        got.as_slice().unwrap(),
+        want.as_slice().unwrap(),
+        want.shape(),
+        bar,
+    );
 }
 
 /// The cosine T = 1000 schedule respaced by a spacing string ("ddim10", "50").
@@ -168,13 +171,7 @@ fn matmul_matches_linear_on_ragged_shapes() {
         let want = lin.forward(x.view());
         let got = s2m_gpu::ops::linear(&ctx, x.view(), lin.weight.view(), lin.bias.view(), Act::None).unwrap();
         // NMSE ≤ 1e-7 (SPEC §9 per-op bar); f32 dot products in a different order give ~1e-14
-        nmse_bar(
-            &format!("matmul {m}x{k}x{n}"),
-            got.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[m, n],
-            1e-7,
-        );
+        nmse_arrays(&format!("matmul {m}x{k}x{n}"), &got, &want, 1e-7);
     }
 }
 
@@ -192,13 +189,7 @@ fn matmul_epilogues_match_cpu_activations() {
         let want = pre.mapv(f);
         let got = s2m_gpu::ops::linear(&ctx, x.view(), lin.weight.view(), lin.bias.view(), act).unwrap();
         // NMSE ≤ 1e-7 (per-op bar)
-        nmse_bar(
-            &format!("matmul+{act:?}"),
-            got.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[m, n],
-            1e-7,
-        );
+        nmse_arrays(&format!("matmul+{act:?}"), &got, &want, 1e-7);
     }
 }
 
@@ -270,13 +261,7 @@ fn attention_matches_cpu_for_ragged_lengths() {
         let got = s2m_gpu::ops::attention(&ctx, qkv.view(), seqs, heads).unwrap();
         // NMSE ≤ 1e-7 (per-op bar); online softmax reorders the sums, ~1e-14 in practice
         let name = format!("attention s{seqs} l{len} h{heads}x{hd}");
-        nmse_bar(
-            &name,
-            got.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[seqs * len, d],
-            1e-7,
-        );
+        nmse_arrays(&name, &got, &want, 1e-7);
     }
 }
 
@@ -289,19 +274,13 @@ fn layer_norm_residual_matches_cpu() {
     for &(rows, d) in &[(1, 1), (3, 7), (50, 32), (9, 200), (2, 512)] {
         let a = r.a2(rows, d, 2.0).mapv(|v| v + 3.0); // offset mean: tests the two-pass variance
         let res = r.a2(rows, d, 1.0);
-        let n = r.norm(d);
+        let n = r.norm(d, 1e-5);
         let mut want = &a + &res;
         n.forward_inplace(want.view_mut());
         let got = s2m_gpu::ops::layer_norm_residual(&ctx, a.view(), res.view(), n.weight.view(), n.bias.view(), 1e-5)
             .unwrap();
         // NMSE ≤ 1e-7 (per-op bar); f32 statistics vs the CPU's f64
-        nmse_bar(
-            &format!("layernorm {rows}x{d}"),
-            got.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[rows, d],
-            1e-7,
-        );
+        nmse_arrays(&format!("layernorm {rows}x{d}"), &got, &want, 1e-7);
     }
 }
 
@@ -368,7 +347,7 @@ fn denoiser_forward_matches_mdm() {
         .iter()
         .enumerate()
     {
-        let mdm = random_mdm(tiny_cfg(d, heads, layers, ff, e), 10 + i as u64);
+        let mdm = random_mdm(denoiser_config(d, heads, layers, ff, e), 10 + i as u64);
         let mut r = Rng::new(20 + i as u64);
         let x_t = r.a3(b, n, 129, 1.0);
         let mut prosody = r.a2(b, e, 0.3);
@@ -379,13 +358,7 @@ fn denoiser_forward_matches_mdm() {
             let got = gpu_den.forward(x_t.view(), t, prosody.view()).unwrap();
             // NMSE ≤ 1e-7 (per-op bar, held by the whole forward)
             let name = format!("forward d{d} n{n} t{t}");
-            nmse_bar(
-                &name,
-                got.as_slice().unwrap(),
-                want.as_slice().unwrap(),
-                &[b, n, 129],
-                1e-7,
-            );
+            nmse_arrays(&name, &got, &want, 1e-7);
         }
     }
 }
@@ -398,7 +371,33 @@ struct SampleCase {
     batch: usize,
 }
 
-fn compare_samples(ctx: &Arc<GpuContext>, mdm: &Mdm, frames: usize, cases: &[SampleCase]) -> GpuSampler {
+/// DDIM (η = 0) with CFG 2.5: the request most loop tests use.
+fn ddim_cfg_request<'a>(
+    prosody: ArrayView2<'a, f32>,
+    frames: usize,
+    schedule: &'a SpacedSchedule,
+    noise: &'a Noise,
+) -> SampleRequest<'a> {
+    SampleRequest {
+        prosody,
+        frames,
+        schedule,
+        kind: SamplerKind::Ddim { eta: 0.0 },
+        guidance: 2.5,
+        noise,
+    }
+}
+
+/// One request through `gpu_s` and through [`CpuSampler`]: the samples must agree.
+#[track_caller]
+fn check_sample(gpu_s: &mut GpuSampler, mdm: &Mdm, name: &str, req: &SampleRequest) {
+    let want = CpuSampler::new(mdm).sample(req).unwrap();
+    let got = gpu_s.sample(req).unwrap();
+    // NMSE ≤ 1e-6 (SPEC §9 GPU vs CPU full-sample bar)
+    nmse_arrays(name, &got, &want, 1e-6);
+}
+
+fn compare_samples(ctx: &Arc<GpuContext>, mdm: &Mdm, frames: usize, cases: &[SampleCase]) {
     let mut gpu_s = GpuSampler::new(Arc::clone(ctx), mdm).unwrap();
     let mut r = Rng::new(30);
     for c in cases {
@@ -406,25 +405,12 @@ fn compare_samples(ctx: &Arc<GpuContext>, mdm: &Mdm, frames: usize, cases: &[Sam
         let prosody = r.a2(c.batch, mdm.cfg.prosody_dim, 0.3);
         let noise = Noise::from_seed(42);
         let req = SampleRequest {
-            prosody: prosody.view(),
-            frames,
-            schedule: &sched,
             kind: c.kind,
             guidance: c.guidance,
-            noise: &noise,
+            ..ddim_cfg_request(prosody.view(), frames, &sched, &noise)
         };
-        let want = CpuSampler::new(mdm).sample(&req).unwrap();
-        let got = gpu_s.sample(&req).unwrap();
-        // NMSE ≤ 1e-6 (SPEC §9 GPU vs CPU full-sample bar)
-        nmse_bar(
-            c.name,
-            got.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[c.batch, frames, 129],
-            1e-6,
-        );
+        check_sample(&mut gpu_s, mdm, c.name, &req);
     }
-    gpu_s
 }
 
 #[test]
@@ -432,7 +418,7 @@ fn guided_samples_match_cpu_sampler() {
     let Some((_g, ctx)) = gpu("guided_samples_match_cpu_sampler") else {
         return;
     };
-    let mdm = random_mdm(tiny_cfg(32, 2, 2, 64, 16), 7);
+    let mdm = random_mdm(denoiser_config(32, 2, 2, 64, 16), 7);
     let cases = [
         SampleCase {
             name: "ddim10 eta0 cfg2.5",
@@ -464,22 +450,16 @@ fn sampling_loop_traffic_invariants() {
     let Some((_g, ctx)) = gpu("sampling_loop_traffic_invariants") else {
         return;
     };
-    let mdm = random_mdm(tiny_cfg(32, 2, 1, 64, 16), 8);
+    let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 8);
     let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
     let sched = schedule("ddim10");
     let mut r = Rng::new(9);
     let noise = Noise::from_seed(3);
     let mut run = |batch: usize, frames: usize| {
         let prosody = r.a2(batch, 16, 0.3);
-        let req = SampleRequest {
-            prosody: prosody.view(),
-            frames,
-            schedule: &sched,
-            kind: SamplerKind::Ddim { eta: 0.0 },
-            guidance: 2.5,
-            noise: &noise,
-        };
-        let x = s.sample(&req).unwrap();
+        let x = s
+            .sample(&ddim_cfg_request(prosody.view(), frames, &sched, &noise))
+            .unwrap();
         assert_eq!(x.shape(), &[batch, frames, 129]);
         s.last_stats()
     };
@@ -502,38 +482,16 @@ fn smaller_then_larger_requests_stay_correct() {
     let Some((_g, ctx)) = gpu("smaller_then_larger_requests_stay_correct") else {
         return;
     };
-    let mdm = random_mdm(tiny_cfg(32, 2, 1, 64, 16), 11);
-    let case = [SampleCase {
-        name: "ddim10",
-        spacing: "ddim10",
-        kind: SamplerKind::Ddim { eta: 0.0 },
-        guidance: 2.5,
-        batch: 1,
-    }];
-    // one sampler across shapes: 12 frames, then 5 (reusing buffers), then 17 (growing)
-    let mut gpu_s = compare_samples(&ctx, &mdm, 12, &case);
-    for frames in [5usize, 17] {
-        let sched = schedule("ddim10");
-        let prosody = Rng::new(frames as u64).a2(1, 16, 0.3);
-        let noise = Noise::from_seed(1);
-        let req = SampleRequest {
-            prosody: prosody.view(),
-            frames,
-            schedule: &sched,
-            kind: SamplerKind::Ddim { eta: 0.0 },
-            guidance: 2.5,
-            noise: &noise,
-        };
-        let want = CpuSampler::new(&mdm).sample(&req).unwrap();
-        let got = gpu_s.sample(&req).unwrap();
-        // NMSE ≤ 1e-6 (full-sample bar)
-        nmse_bar(
-            &format!("reused sampler, {frames} frames"),
-            got.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[1, frames, 129],
-            1e-6,
-        );
+    let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 11);
+    let mut gpu_s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+    let sched = schedule("ddim10");
+    // one sampler across shapes: 12 frames, then 5 (reusing buffers), then 17 (growing);
+    // (frames, prosody seed, noise seed)
+    for (frames, prosody_seed, noise_seed) in [(12usize, 30u64, 42u64), (5, 5, 1), (17, 17, 1)] {
+        let prosody = Rng::new(prosody_seed).a2(1, 16, 0.3);
+        let noise = Noise::from_seed(noise_seed);
+        let req = ddim_cfg_request(prosody.view(), frames, &sched, &noise);
+        check_sample(&mut gpu_s, &mdm, &format!("reused sampler, {frames} frames"), &req);
     }
 }
 
@@ -542,18 +500,14 @@ fn bad_requests_are_errors_not_panics() {
     let Some((_g, ctx)) = gpu("bad_requests_are_errors_not_panics") else {
         return;
     };
-    let mdm = random_mdm(tiny_cfg(32, 2, 1, 64, 16), 12);
+    let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 12);
     let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
     let sched = schedule("ddim10");
     let noise = Noise::from_seed(0);
     let prosody = Array2::<f32>::zeros((1, 15)); // wrong E
     let req = SampleRequest {
-        prosody: prosody.view(),
-        frames: 4,
-        schedule: &sched,
         kind: SamplerKind::Ddpm,
-        guidance: 2.5,
-        noise: &noise,
+        ..ddim_cfg_request(prosody.view(), 4, &sched, &noise)
     };
     let e = s.sample(&req).unwrap_err();
     assert!(e.to_string().contains("prosody"), "{e}");
@@ -568,7 +522,7 @@ fn bad_requests_are_errors_not_panics() {
     let x = Array3::<f32>::zeros((1, 3, 128));
     assert!(den.forward(x.view(), 0, prosody.view()).is_err());
     // oversized head width is refused at upload
-    let wide = random_mdm(tiny_cfg(512, 1, 1, 8, 4), 13);
+    let wide = random_mdm(denoiser_config(512, 1, 1, 8, 4), 13);
     assert!(GpuDenoiser::new(Arc::clone(&ctx), &wide).is_err());
 }
 
@@ -606,13 +560,7 @@ fn fixture_model_forward_matches_golden_and_cpu() {
     let got = den.forward(x2.view(), t, prosody.view()).unwrap();
     let cpu = mdm.forward(x2.view(), t, prosody.view()).unwrap();
     // GPU vs CPU: NMSE ≤ 1e-7 (per-op bar)
-    nmse_bar(
-        "fixture forward GPU vs CPU",
-        got.as_slice().unwrap(),
-        cpu.as_slice().unwrap(),
-        &[2, n, 129],
-        1e-7,
-    );
+    nmse_arrays("fixture forward GPU vs CPU", &got, &cpu, 1e-7);
     for (i, key) in ["cond.x0", "null.x0"].iter().enumerate() {
         let want = root.get2(key, [n, 129]).unwrap();
         let g = got.index_axis(Axis(0), i).to_owned();

@@ -332,31 +332,21 @@ mod tests {
                 guidance: 2.5,
                 noise,
             };
-            CpuSampler::new(&toy).sample(&req).unwrap()
+            CpuSampler::new(&toy).sample(&req)
         };
-        let drawn = mk(&Noise::from_seed(seed));
+        let drawn = mk(&Noise::from_seed(seed)).unwrap();
         let injected = mk(&Noise {
             seed: 999,
             x_t: Some(xt),
             z: Some(z),
-        });
+        })
+        .unwrap();
         assert_eq!(drawn, injected);
         let wrong = Noise {
             seed,
             x_t: Some(Array3::zeros((1, frames + 1, dim))),
             z: None,
         };
-        let req = SampleRequest {
-            prosody: prosody.view(),
-            frames,
-            schedule: &sched,
-            kind,
-            guidance: 2.5,
-            noise: &wrong,
-        };
-        assert!(matches!(
-            CpuSampler::new(&toy).sample(&req),
-            Err(Error::InvalidArgument(_))
-        ));
+        assert!(matches!(mk(&wrong), Err(Error::InvalidArgument(_))));
     }
 }
