@@ -1,6 +1,6 @@
 //! CPU reference-path benches (criterion): the audio front end, the ECAPA-TDNN encoder at the
 //! SeamlessExpressive base config, and one denoiser forward (batch 2 = cond + uncond, 300 frames)
-//! at the tiny and the paper configs. Models get random weights from
+//! at the tiny and the paper configs, and one guided sampler step (the same forward + CFG + update). Models get random weights from
 //! `s2m_core::testing` (fixed seeds).
 //!
 //! `cargo bench --bench cpu -- --warm-up-time 1 --measurement-time 5`
@@ -73,5 +73,44 @@ fn bench_denoiser(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_fbank, bench_ecapa, bench_denoiser);
+/// One guided diffusion step as the sampler runs it: a schedule of one kept step, so one
+/// `CpuSampler::sample` call is exactly one batched cond+uncond forward (batch 2, 300 frames),
+/// the CFG combine, the DDIM update and the noise draw.
+fn bench_guided_step(c: &mut Criterion) {
+    use s2m_core::diffusion::cpu::CpuSampler;
+    use s2m_core::diffusion::respace::Spacing;
+    use s2m_core::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule};
+    let schedule = SpacedSchedule::new(1000, &Spacing::Sections(vec![1])).expect("one-step schedule");
+    let mut g = c.benchmark_group("guided step (B 1, CFG batch 2, 300 frames)");
+    g.sample_size(10);
+    for (name, cfg) in [
+        ("tiny d32 h2 l2 ff64", tiny_config()),
+        ("paper d512 h4 l8 ff1024", paper_config()),
+    ] {
+        let prosody = Rng::new(6).a2(1, cfg.prosody_dim, 0.1);
+        let mdm = random_mdm(cfg, 7);
+        let noise = Noise {
+            seed: 8,
+            x_t: None,
+            z: None,
+        };
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames: 300,
+            schedule: &schedule,
+            kind: SamplerKind::Ddim { eta: 0.0 },
+            guidance: 2.5,
+            noise: &noise,
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut sampler = CpuSampler::new(&mdm);
+                sampler.sample(black_box(&req)).map(|x| x[[0, 0, 0]]).unwrap_or(0.0)
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_fbank, bench_ecapa, bench_denoiser, bench_guided_step);
 criterion_main!(benches);
