@@ -73,8 +73,7 @@ impl Generator {
     /// Bind `model` to `device`. `Device::Auto` logs which device it chose and why.
     pub fn new(model: Model, device: Device) -> Result<Self> {
         use s2m_gpu::{AdapterPolicy, GpuContext};
-        let gpu = |policy: AdapterPolicy, model: Model| -> Result<Self> {
-            let ctx = GpuContext::new(policy)?;
+        let on_gpu = |ctx: GpuContext, model: Model| -> Result<Self> {
             let description = format!("GPU {} ({:?})", ctx.adapter_info().name, ctx.adapter_info().backend);
             let sampler = s2m_gpu::GpuSampler::new(std::sync::Arc::new(ctx), &model.denoiser)?;
             Ok(Self {
@@ -83,19 +82,19 @@ impl Generator {
                 description,
             })
         };
-        let cpu = |model: Model| Self {
+        let on_cpu = |model: Model| Self {
             model,
             backend: Backend::Cpu,
             description: "CPU (ndarray reference path)".into(),
         };
         match device {
-            Device::Cpu => Ok(cpu(model)),
-            Device::Gpu => gpu(AdapterPolicy::AllowSoftware, model),
+            Device::Cpu => Ok(on_cpu(model)),
+            Device::Gpu => on_gpu(GpuContext::new(AdapterPolicy::AllowSoftware)?, model),
             Device::Auto => match GpuContext::new(AdapterPolicy::HardwareOnly) {
-                Ok(_) => gpu(AdapterPolicy::HardwareOnly, model),
+                Ok(ctx) => on_gpu(ctx, model),
                 Err(e) => {
                     log::info!("device auto: using the CPU ({e})");
-                    Ok(cpu(model))
+                    Ok(on_cpu(model))
                 }
             },
         }
