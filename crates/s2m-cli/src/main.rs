@@ -77,10 +77,10 @@ struct GenerateArgs {
     #[arg(long, value_enum, default_value_t = SamplerArg::Ddpm)]
     sampler: SamplerArg,
     /// DDIM η (0 = deterministic).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     eta: f32,
     /// Classifier-free guidance scale (default: the model's, 2.5).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     guidance: Option<f32>,
     /// Seed of the portable noise generator (sample b uses seed + b).
     #[arg(long, default_value_t = 0)]
@@ -281,6 +281,7 @@ where
     let name = path
         .file_name()
         .with_context(|| format!("{}: not a file path", path.display()))?;
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create the output directory", dir.display()))?;
     let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
     let result = (|| -> Result<()> {
         let f = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
