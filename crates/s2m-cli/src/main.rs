@@ -133,6 +133,7 @@ impl From<DownmixArg> for Downmix {
 }
 
 fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     let level = match cli.verbose {
         0 => "warn",
@@ -151,6 +152,22 @@ fn main() -> ExitCode {
             eprintln!("s2m: error: {}", one_line(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// On a headless machine (no `XDG_RUNTIME_DIR`, no `WAYLAND_DISPLAY`), Mesa's implicit Vulkan
+/// layer `VK_LAYER_MESA_device_select` tries to reach a Wayland compositor while enumerating
+/// adapters, and libwayland prints "error: XDG_RUNTIME_DIR is invalid or not set" to stderr on a
+/// run that succeeds. The layer only reorders adapters by the compositor's default, and we choose
+/// adapters ourselves, so we switch it off (`NODEVICE_SELECT=1`) there, unless the user set it.
+#[allow(unsafe_code)]
+fn quiet_headless_vulkan() {
+    let unset = |k: &str| std::env::var_os(k).is_none();
+    if unset("XDG_RUNTIME_DIR") && unset("WAYLAND_DISPLAY") && unset("NODEVICE_SELECT") {
+        // SAFETY: called first thing in `main`, before this process starts any thread (logging,
+        // wgpu and the matmul thread pool all start later), so nothing reads or writes the
+        // environment concurrently.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
     }
 }
 

@@ -74,11 +74,10 @@ fn fixture_tensor(file: &str, key: &str) -> (Vec<usize>, Vec<f32>) {
 
 #[track_caller]
 fn assert_ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "s2m failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "s2m failed: {stderr}");
+    // A successful run at the default log level is silent on stderr (no driver noise either).
+    assert!(stderr.trim().is_empty(), "unexpected stderr on success: {stderr}");
 }
 
 /// A failing run: non-zero exit, exactly one line on stderr that mentions `needle`, no panic, no output.
