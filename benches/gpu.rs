@@ -12,6 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
+use s2m_core::diffusion::{SpacedSchedule, Spacing};
 use s2m_core::testing::{paper_config, random_mdm, tiny_config};
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, Shape};
 
@@ -41,7 +42,11 @@ fn main() {
         .configure_from_args()
         .sample_size(10)
         .measurement_time(Duration::from_secs(5));
-    let (batch, t) = (2usize, 500usize);
+    let batch = 2usize;
+    // A real 1000-step DDPM schedule; step j = 500 (t = 500) is timed.
+    let schedule = SpacedSchedule::new(1000, &Spacing::full(1000)).expect("schedule");
+    let j = 500usize;
+    let t = schedule.timesteps[j];
     for (name, cfg, frames) in [("tiny", tiny_config(), 64usize), ("paper", paper_config(), 300)] {
         if name == "paper" && ctx.is_software() && !flag("S2M_BENCH_PAPER") {
             println!("gpu/paper skipped on a software adapter (set S2M_BENCH_PAPER=1 to run it)");
@@ -59,19 +64,19 @@ fn main() {
             b.iter_custom(|iters| {
                 let t0 = Instant::now();
                 for _ in 0..iters {
-                    den.run_resident(t, false).expect("forward");
+                    den.run_resident(t).expect("forward");
                 }
                 t0.elapsed()
             })
         });
         drop(den);
         let mut sampler = GpuSampler::new(Arc::clone(&ctx), &mdm).expect("upload");
-        sampler.bench_step(batch, frames, t).expect("warm-up");
+        sampler.bench_step(batch, frames, &schedule, j).expect("warm-up");
         c.bench_function(&format!("gpu/{name}/guided_step_b{batch}_n{frames}"), |b| {
             b.iter_custom(|iters| {
                 let t0 = Instant::now();
                 for _ in 0..iters {
-                    sampler.bench_step(batch, frames, t).expect("step");
+                    sampler.bench_step(batch, frames, &schedule, j).expect("step");
                 }
                 t0.elapsed()
             })

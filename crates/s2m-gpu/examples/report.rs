@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
+use s2m_core::diffusion::{SpacedSchedule, Spacing};
 use s2m_core::testing::{paper_config, random_mdm, tiny_config};
 use s2m_gpu::kernels::Dispatch;
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuSampler, Result};
@@ -93,7 +94,10 @@ fn main() -> Result<()> {
 
     let mdm = random_mdm(cfg, 1);
     let mut sampler = GpuSampler::new(Arc::clone(&ctx), &mdm)?;
-    sampler.bench_step(batch, frames, 500)?;
+    // A real 1000-step DDPM schedule; the timed step is j = 500 (its t is 500).
+    let schedule = SpacedSchedule::new(1000, &Spacing::full(1000)).map_err(s2m_gpu::Error::Core)?;
+    let j = 500;
+    sampler.bench_step(batch, frames, &schedule, j)?;
     let den = sampler.denoiser();
     let ws = den
         .workspace()
@@ -140,8 +144,9 @@ fn main() -> Result<()> {
             s * 1e3
         );
     }
-    let fwd = time_per_call(0.3, || den.run_resident(500, false))?;
+    let fwd = time_per_call(0.3, || den.run_resident(schedule.timesteps[j]))?;
     let flops = plan.forward_flops;
+    let launches = plan.dispatches.len();
     println!(
         "| **forward (2B seq., 1 submit)** | {} | {:.4} | {:.3} | {:.2} | {:.1} |",
         plan.forward_len,
@@ -150,10 +155,11 @@ fn main() -> Result<()> {
         flops / fwd / 1e9,
         100.0 * flops / fwd / 1e9 / peak
     );
-    let step = time_per_call(0.3, || den.run_resident(500, true))?;
+    // The real per-step work: step uniform and z generated and written, forward, CFG + update.
+    let step = time_per_call(0.3, || sampler.bench_step(batch, frames, &schedule, j))?;
     println!(
-        "| **guided step (1 submit)** | {} | {:.4} | {:.3} | {:.2} | {:.1} |",
-        plan.dispatches.len(),
+        "| **guided step (z + uniform written, 1 submit)** | {} | {:.4} | {:.3} | {:.2} | {:.1} |",
+        launches,
         flops / 1e9,
         step * 1e3,
         flops / step / 1e9,

@@ -25,11 +25,12 @@
 use std::sync::Arc;
 
 use ndarray::{Array3, ArrayView2, ArrayView3};
+use s2m_core::config::DenoiserConfig;
 use s2m_core::mdm::Mdm;
 
 use crate::kernels::{
-    Act, AttentionParams, Dispatch, EmbedParams, FLAT_WG, Kernel, LayerNormParams, MatmulParams, StepParams,
-    flat_groups, matmul_groups,
+    Act, AttentionParams, Dispatch, EmbedParams, FLAT_WG, Kernel, LayerNormParams, MATMUL_BM, MATMUL_BN, MatmulParams,
+    StepParams, flat_groups, matmul_groups,
 };
 use crate::weights::{GpuLayerNorm, GpuLinear, GpuMdm};
 use crate::{Error, GpuContext, Result};
@@ -66,18 +67,54 @@ struct Sizes {
 }
 
 impl Sizes {
-    fn of(m: &GpuMdm, s: Shape) -> Self {
-        let (d, dim, rows) = (m.cfg.latent_dim, m.cfg.motion_dim, s.rows());
+    fn of(cfg: &DenoiserConfig, s: Shape) -> Self {
+        let (d, dim, rows) = (cfg.latent_dim, cfg.motion_dim, s.rows());
         Self {
             x: s.batch * s.frames * dim,
-            prosody: s.seqs * m.cfg.prosody_dim,
+            prosody: s.seqs * cfg.prosody_dim,
             pose: s.batch * s.frames * d,
             pemb: s.seqs * d,
             h: rows * d,
             qkv: rows * 3 * d,
-            ff: rows * m.cfg.ff_size,
+            ff: rows * cfg.ff_size,
             x0: rows * dim,
         }
+    }
+
+    /// Every activation buffer [`Buffers::new`] allocates from these sizes, with its name and
+    /// element count (`z` has `x`'s size; `attn` and `tmp` have `h`'s).
+    fn buffers(&self) -> [(&'static str, usize); 11] {
+        [
+            ("x", self.x),
+            ("prosody", self.prosody),
+            ("z", self.x),
+            ("pose", self.pose),
+            ("pemb", self.pemb),
+            ("h", self.h),
+            ("qkv", self.qkv),
+            ("attn", self.h),
+            ("tmp", self.h),
+            ("ff", self.ff),
+            ("x0", self.x0),
+        ]
+    }
+
+    /// Refuse sizes any of whose buffers exceeds `max_storage_buffer_binding_size` or
+    /// `max_buffer_size` (or would need element indices beyond u32, the kernels' index type).
+    fn check(&self, limits: &wgpu::Limits, shape: Shape) -> Result<()> {
+        let cap = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let worst = self.buffers().into_iter().max_by_key(|b| b.1).unwrap_or(("x", self.x));
+        let (name, elems) = worst;
+        let bytes = elems as u64 * 4;
+        if bytes > cap || elems as u64 > u64::from(u32::MAX) {
+            return Err(Error::Unsupported(format!(
+                "activation buffer {name} of {bytes} bytes exceeds the device's largest storage buffer \
+                 ({cap} bytes: max_storage_buffer_binding_size {}, max_buffer_size {}) \
+                 for batch {} × {} frames, {} sequences",
+                limits.max_storage_buffer_binding_size, limits.max_buffer_size, shape.batch, shape.frames, shape.seqs
+            )));
+        }
+        Ok(())
     }
 
     fn fits(&self, cap: &Sizes) -> bool {
@@ -231,19 +268,67 @@ impl Builder<'_> {
     }
 }
 
-/// Record the forward (and step) launches of `m` for `shape` over `b`.
+/// Check `shape` against the device `limits` BEFORE anything is allocated or recorded: every
+/// activation buffer against `max_storage_buffer_binding_size` and `max_buffer_size`, every
+/// launch grid of the plan against `max_compute_workgroups_per_dimension`. Returns the
+/// activation sizes. (The pe-table bound on frames is the caller's: it needs the model.)
+fn check_limits(cfg: &DenoiserConfig, shape: Shape, limits: &wgpu::Limits) -> Result<Sizes> {
+    let need = Sizes::of(cfg, shape);
+    need.check(limits, shape)?;
+    let limit = u64::from(limits.max_compute_workgroups_per_dimension);
+    let (d, dim, rows, len) = (cfg.latent_dim, cfg.motion_dim, shape.rows(), shape.frames + 1);
+    let grid_err = |what: &str, g: [u64; 3]| {
+        Error::Unsupported(format!(
+            "{what} grid {g:?} exceeds max_compute_workgroups_per_dimension {limit} \
+             (batch {} × {} frames, {} sequences)",
+            shape.batch, shape.frames, shape.seqs
+        ))
+    };
+    // attention: one workgroup per (query row, head, sequence)
+    let g = [len as u64, cfg.num_heads as u64, shape.seqs as u64];
+    if g.iter().any(|&v| v > limit) {
+        return Err(grid_err("attention", g));
+    }
+    // matmuls: (ceil(n / BN), ceil(m / BM), 1) for every Linear of the plan
+    let matmuls = [
+        (shape.batch * shape.frames, d), // poseEmbedding
+        (1, d),                          // time_embed.0 / .2
+        (shape.seqs, d),                 // embed_prosody
+        (rows, 3 * d),                   // in_proj
+        (rows, d),                       // out_proj, linear2
+        (rows, cfg.ff_size),             // linear1
+        (rows, dim),                     // poseFinal
+    ];
+    for (m, n) in matmuls {
+        let g = [
+            (n as u64).div_ceil(u64::from(MATMUL_BN)),
+            (m as u64).div_ceil(u64::from(MATMUL_BM)),
+            1,
+        ];
+        if g.iter().any(|&v| v > limit) {
+            return Err(grid_err(&format!("matmul [{m} × {n}]"), g));
+        }
+    }
+    // flat kernels fold into (65535, y): embed, layernorm (one workgroup per row), step
+    for (what, items, per) in [
+        ("embed", rows * d, FLAT_WG),
+        ("layernorm", rows, 1),
+        ("step", shape.batch * shape.frames * dim, FLAT_WG),
+    ] {
+        let g = flat_groups(items, per).map(u64::from);
+        if g.iter().any(|&v| v > limit) {
+            return Err(grid_err(what, g));
+        }
+    }
+    Ok(need)
+}
+
+/// Record the forward (and step) launches of `m` for `shape` over `b` (after [`check_limits`]).
 fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result<Plan> {
     let cfg = &m.cfg;
     let (d, heads, hd) = (cfg.latent_dim, cfg.num_heads, m.head_dim());
     let len = shape.frames + 1;
     let rows = shape.rows();
-    let limit = ctx.device().limits().max_compute_workgroups_per_dimension as usize;
-    if len > limit || shape.seqs > limit || heads > limit {
-        return Err(Error::Unsupported(format!(
-            "attention grid ({len}, {heads}, {}) exceeds max_compute_workgroups_per_dimension {limit}",
-            shape.seqs
-        )));
-    }
     let mut bl = Builder {
         ctx,
         dispatches: Vec::new(),
@@ -377,7 +462,13 @@ impl GpuDenoiser {
 
     /// Make the workspace fit `shape`: nothing if it is already planned for it, a new plan over
     /// the same buffers if they are large enough, new buffers only when the shape grows.
-    pub fn ensure(&mut self, shape: Shape) -> Result<&Workspace> {
+    /// Returns whether buffers were (re)allocated.
+    ///
+    /// The shape is checked against the device limits (every buffer size, every launch grid)
+    /// before anything is touched, so an unsupported shape leaves the current workspace as it
+    /// was; so does a failed re-plan. A failed allocation (out of memory) leaves none: the old
+    /// buffers are released before the larger ones are requested, so the peak is one workspace.
+    pub fn ensure(&mut self, shape: Shape) -> Result<bool> {
         if shape.batch == 0 || shape.frames == 0 || shape.seqs < shape.batch {
             return Err(Error::InvalidArgument(format!("workspace shape {shape:?}")));
         }
@@ -389,38 +480,32 @@ impl GpuDenoiser {
                 self.model.pe_rows - 1
             )));
         }
-        let need = Sizes::of(&self.model, shape);
-        let max_binding = self.ctx.device().limits().max_storage_buffer_binding_size;
-        if (need.qkv.max(need.ff) as u64) * 4 > max_binding {
-            return Err(Error::Unsupported(format!(
-                "activations of {} bytes exceed max_storage_buffer_binding_size {max_binding} (batch {} × {} frames)",
-                need.qkv.max(need.ff) * 4,
-                shape.batch,
-                shape.frames
-            )));
-        }
+        let limits = self.ctx.device().limits();
+        let need = check_limits(&self.model.cfg, shape, &limits)?;
         let ctx = Arc::clone(&self.ctx);
         let model = &self.model;
-        let ws = match self.ws.take() {
-            Some(ws) if ws.plan.shape == shape => ws,
+        match &mut self.ws {
+            Some(ws) if ws.plan.shape == shape => Ok(false),
             Some(ws) if need.fits(&ws.buffers.cap) => {
                 let plan = ctx.scoped("planning the forward", || build_plan(&ctx, model, &ws.buffers, shape))??;
-                Workspace {
-                    buffers: ws.buffers,
-                    plan,
-                }
+                ws.plan = plan;
+                Ok(false)
             }
-            old => {
-                let cap = old.map_or(need, |w| need.max(&w.buffers.cap));
+            slot => {
+                let cap = slot.as_ref().map_or(need, |w| need.max(&w.buffers.cap));
+                // Each field is the max of two checked sizes, so this holds; kept for safety.
+                cap.check(&limits, shape)?;
                 log::debug!("s2m-gpu: allocating activations for {shape:?}");
-                ctx.scoped("allocating activations", || -> Result<Workspace> {
+                *slot = None;
+                let ws = ctx.scoped("allocating activations", || -> Result<Workspace> {
                     let buffers = Buffers::new(&ctx, model, cap);
                     let plan = build_plan(&ctx, model, &buffers, shape)?;
                     Ok(Workspace { buffers, plan })
-                })??
+                })??;
+                *slot = Some(ws);
+                Ok(true)
             }
-        };
-        Ok(self.ws.insert(ws))
+        }
     }
 
     /// Record one forward at original timestep `t` (copy `pe[t]`, then the forward launches,
@@ -507,9 +592,10 @@ impl GpuDenoiser {
         Array3::from_shape_vec((b, n, dim), out).map_err(|e| Error::InvalidArgument(e.to_string()))
     }
 
-    /// Benchmark hook: run one forward (`with_step`: plus the CFG + step launch) on whatever the
-    /// workspace holds, and wait for the device. No readback.
-    pub fn run_resident(&self, t: usize, with_step: bool) -> Result<()> {
+    /// Benchmark hook: run one denoiser forward at timestep `t` on whatever the workspace holds,
+    /// and wait for the device. No readback. (The guided step — uniform and noise writes,
+    /// forward, CFG + update — is [`crate::GpuSampler::bench_step`].)
+    pub fn run_resident(&self, t: usize) -> Result<()> {
         self.ctx.scoped("resident forward", || -> Result<()> {
             let mut enc = self
                 .ctx
@@ -517,10 +603,72 @@ impl GpuDenoiser {
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                     label: Some("resident"),
                 });
-            self.encode(&mut enc, t, with_step)?;
+            self.encode(&mut enc, t, false)?;
             self.ctx.submit(enc.finish());
             Ok(())
         })??;
         self.ctx.wait()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s2m_core::testing::denoiser_config;
+
+    fn shape(batch: usize, guided: bool, frames: usize) -> Shape {
+        Shape {
+            batch,
+            seqs: if guided { 2 * batch } else { batch },
+            frames,
+        }
+    }
+
+    #[test]
+    fn every_buffer_is_checked_against_the_binding_limit() {
+        // d 32: x0 (rows × 129) is the largest buffer, larger than qkv (rows × 96) and ff.
+        let cfg = denoiser_config(32, 2, 1, 64, 16);
+        let limits = wgpu::Limits::default(); // 128 MiB binding, 256 MiB buffer
+        let big = shape(27, true, 4999); // x0 = 54 · 5000 · 129 · 4 = 139.3 MB > 134.2 MB
+        let s = Sizes::of(&cfg, big);
+        assert!(s.qkv * 4 < 134_217_728 && s.x0 * 4 > 134_217_728);
+        let e = check_limits(&cfg, big, &limits).unwrap_err();
+        assert!(matches!(e, Error::Unsupported(_)), "{e}");
+        assert!(e.to_string().contains("buffer x0"), "{e}");
+        assert!(check_limits(&cfg, shape(26, true, 4999), &limits).is_ok());
+        // max_buffer_size below the binding limit is honoured too
+        let small = wgpu::Limits {
+            max_buffer_size: 1 << 20,
+            ..wgpu::Limits::default()
+        };
+        // x0 = 16 · 301 · 129 · 4 = 2.5 MB > 1 MiB
+        let e = check_limits(&cfg, shape(8, true, 300), &small).unwrap_err();
+        assert!(e.to_string().contains("max_buffer_size 1048576"), "{e}");
+        // wide ff: ff is the largest (10 010 rows × 4096 × 4 = 164 MB)
+        let cfg = denoiser_config(512, 4, 1, 4096, 16);
+        let e = check_limits(&cfg, shape(5, true, 1000), &limits).unwrap_err();
+        assert!(e.to_string().contains("buffer ff"), "{e}");
+    }
+
+    #[test]
+    fn matmul_grid_is_checked_against_the_workgroup_limit() {
+        let cfg = denoiser_config(32, 2, 1, 64, 16);
+        let huge = wgpu::Limits {
+            max_storage_buffer_binding_size: 1 << 40,
+            max_buffer_size: 1 << 40,
+            ..wgpu::Limits::default()
+        };
+        // rows = 840 · 5000 = 4.2 M > 65535 · 64 = 4 194 240: the matmul grid's y is 65625
+        let e = check_limits(&cfg, shape(420, true, 4999), &huge).unwrap_err();
+        assert!(matches!(e, Error::Unsupported(_)), "{e}");
+        assert!(
+            e.to_string().contains("matmul") && e.to_string().contains("65535"),
+            "{e}"
+        );
+        // 838 · 5000 = 4.19 M rows: fits
+        assert!(check_limits(&cfg, shape(419, true, 4999), &huge).is_ok());
+        // attention's sequence dimension
+        let e = check_limits(&cfg, shape(40_000, true, 1), &huge).unwrap_err();
+        assert!(e.to_string().contains("attention"), "{e}");
     }
 }

@@ -12,7 +12,7 @@
 use std::sync::Arc;
 
 use ndarray::Array3;
-use s2m_core::diffusion::{SampleRequest, Sampler, coefs};
+use s2m_core::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, coefs};
 use s2m_core::mdm::Mdm;
 
 use crate::forward::{GpuDenoiser, Shape};
@@ -69,15 +69,52 @@ impl GpuSampler {
         &self.den
     }
 
-    /// Benchmark hook: one guided step (forward over `2·batch` sequences + CFG/step) for
-    /// `batch × frames` at timestep `t` on whatever the buffers hold; waits for the device.
-    pub fn bench_step(&mut self, batch: usize, frames: usize, t: usize) -> Result<()> {
+    /// Benchmark hook: one real guided step for `batch × frames` at spaced step `j` of
+    /// `schedule` (DDPM, guidance 2.5) — exactly the per-step work of a sampling call: the
+    /// step uniform and the step's noise z are generated and written, then one submit of
+    /// forward over `2·batch` sequences + CFG/step; waits for the device. Runs on whatever x
+    /// the buffers hold (the update is applied to it, as in a real loop).
+    pub fn bench_step(&mut self, batch: usize, frames: usize, schedule: &SpacedSchedule, j: usize) -> Result<()> {
+        if j >= schedule.len() {
+            return Err(Error::InvalidArgument(format!(
+                "step {j} of a {}-step schedule",
+                schedule.len()
+            )));
+        }
+        let dim = self.den.model().cfg.motion_dim;
         self.den.ensure(Shape {
             batch,
             seqs: 2 * batch,
             frames,
         })?;
-        self.den.run_resident(t, true)
+        let params = StepParams::new(&coefs(schedule, SamplerKind::Ddpm, j), true, 2.5, batch, frames, dim);
+        self.host.resize(batch * frames * dim, 0.0);
+        let noise = Noise::from_seed(0);
+        for (b, zb) in self.host.chunks_exact_mut(frames * dim).enumerate() {
+            noise.z_for(b, j, schedule.len(), zb)?;
+        }
+        self.submit_step(&params, schedule.timesteps[j])?;
+        self.den.context().wait()
+    }
+
+    /// Write the step uniform and `self.host` as z, then record and submit one step
+    /// (`pe[t]` copy → forward → CFG + update) in ONE submit.
+    fn submit_step(&self, params: &StepParams, t: usize) -> Result<wgpu::SubmissionIndex> {
+        let ws = self
+            .den
+            .workspace()
+            .ok_or_else(|| Error::InvalidArgument("no workspace".into()))?;
+        let ctx = self.den.context();
+        ctx.scoped("diffusion step", || -> Result<wgpu::SubmissionIndex> {
+            let q = ctx.queue();
+            q.write_buffer(&ws.buffers.step_params, 0, bytemuck::bytes_of(params));
+            q.write_buffer(&ws.buffers.z, 0, bytemuck::cast_slice(&self.host));
+            let mut enc = ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
+            self.den.encode(&mut enc, t, true)?;
+            Ok(ctx.submit(enc.finish()))
+        })?
     }
 
     fn run(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
@@ -97,9 +134,7 @@ impl GpuSampler {
         let ctx = Arc::clone(self.den.context());
         let start = ctx.counters();
         let shape = Shape { batch, seqs, frames };
-        let before = self.den.workspace().map(|w| w.buffers.x.size());
-        self.den.ensure(shape)?;
-        let allocated = before != self.den.workspace().map(|w| w.buffers.x.size());
+        let allocated = self.den.ensure(shape)?;
 
         // Once per call: prosody rows (zeros for the null condition) and x_T.
         self.prosody.clear();
@@ -110,12 +145,6 @@ impl GpuSampler {
             req.noise.x_t_into(b, xb)?;
         }
         self.den.write_inputs(&self.host, &self.prosody)?;
-        let ws = self
-            .den
-            .workspace()
-            .ok_or_else(|| Error::InvalidArgument("no workspace".into()))?;
-        let (z_buf, step_buf, x_buf) = (&ws.buffers.z, &ws.buffers.step_params, &ws.buffers.x);
-
         let mut stats = SampleStats {
             steps,
             allocated,
@@ -136,16 +165,7 @@ impl GpuSampler {
             for (b, zb) in self.host.chunks_exact_mut(per).enumerate() {
                 req.noise.z_for(b, j, steps, zb)?;
             }
-            let index = ctx.scoped("diffusion step", || -> Result<wgpu::SubmissionIndex> {
-                let q = ctx.queue();
-                q.write_buffer(step_buf, 0, bytemuck::bytes_of(&params));
-                q.write_buffer(z_buf, 0, bytemuck::cast_slice(&self.host));
-                let mut enc = ctx
-                    .device()
-                    .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
-                self.den.encode(&mut enc, t, true)?;
-                Ok(ctx.submit(enc.finish()))
-            })??;
+            let index = self.submit_step(&params, t)?;
             let n = ctx.counters().submits - before_step;
             stats.max_submits_per_step = stats.max_submits_per_step.max(n);
             // Throttle: keep at most two steps queued.
@@ -167,6 +187,12 @@ impl GpuSampler {
         stats.submits = mid.submits - start.submits;
         stats.bytes_read_back_in_loop = mid.bytes_read_back - start.bytes_read_back;
 
+        let x_buf = &self
+            .den
+            .workspace()
+            .ok_or_else(|| Error::InvalidArgument("no workspace".into()))?
+            .buffers
+            .x;
         let x = ctx.read_f32("sample x0", x_buf, 0, batch * per)?;
         let end = ctx.counters();
         stats.readbacks = end.readbacks - start.readbacks;

@@ -110,6 +110,17 @@ fn gpu(test: &str) -> Option<(MutexGuard<'static, ()>, Arc<GpuContext>)> {
     }
 }
 
+/// GPU-vs-CPU regression bar per op and per forward (NMSE). SPEC §9's bar, 1e-7, is the
+/// contract, but it is too loose to catch a kernel that is wrong-but-close: a tanh-approximated
+/// GELU in the FFN passes it. The kernels differ from the CPU path only in f32 summation order
+/// (and the CPU's f64 LayerNorm statistics): lavapipe measures ≤ 1.3e-13 per op and ≤ 1e-13 per
+/// forward, and hardware GPUs' exp/erf are within a few ulp, so 1e-11 keeps two orders of margin.
+const OP_BAR: f64 = 1e-11;
+
+/// GPU-vs-CPU regression bar for whole guided samples (NMSE). SPEC §9's contract is 1e-6;
+/// lavapipe measures ≤ 2.2e-12 after 1000 DDPM steps (the loop compounds per-step rounding).
+const SAMPLE_BAR: f64 = 1e-10;
+
 /// [`assert_nmse`] that also prints the measured NMSE and max abs error (for the report).
 #[track_caller]
 fn nmse_bar(name: &str, got: &[f32], want: &[f32], shape: &[usize], bar: f64) {
@@ -170,8 +181,8 @@ fn matmul_matches_linear_on_ragged_shapes() {
         let lin = r.linear(k, n);
         let want = lin.forward(x.view());
         let got = s2m_gpu::ops::linear(&ctx, x.view(), lin.weight.view(), lin.bias.view(), Act::None).unwrap();
-        // NMSE ≤ 1e-7 (SPEC §9 per-op bar); f32 dot products in a different order give ~1e-14
-        nmse_arrays(&format!("matmul {m}x{k}x{n}"), &got, &want, 1e-7);
+        // NMSE ≤ OP_BAR; f32 dot products in a different order give ~1e-14
+        nmse_arrays(&format!("matmul {m}x{k}x{n}"), &got, &want, OP_BAR);
     }
 }
 
@@ -188,8 +199,8 @@ fn matmul_epilogues_match_cpu_activations() {
     for (act, f) in [(Act::Gelu, ops::gelu as fn(f32) -> f32), (Act::Silu, ops::silu)] {
         let want = pre.mapv(f);
         let got = s2m_gpu::ops::linear(&ctx, x.view(), lin.weight.view(), lin.bias.view(), act).unwrap();
-        // NMSE ≤ 1e-7 (per-op bar)
-        nmse_arrays(&format!("matmul+{act:?}"), &got, &want, 1e-7);
+        // NMSE ≤ OP_BAR
+        nmse_arrays(&format!("matmul+{act:?}"), &got, &want, OP_BAR);
     }
 }
 
@@ -259,9 +270,9 @@ fn attention_matches_cpu_for_ragged_lengths() {
             want.slice_mut(s![rows, ..]).assign(&ops::attention(q, k, v, heads));
         }
         let got = s2m_gpu::ops::attention(&ctx, qkv.view(), seqs, heads).unwrap();
-        // NMSE ≤ 1e-7 (per-op bar); online softmax reorders the sums, ~1e-14 in practice
+        // NMSE ≤ OP_BAR; online softmax reorders the sums, ~1e-14 in practice
         let name = format!("attention s{seqs} l{len} h{heads}x{hd}");
-        nmse_arrays(&name, &got, &want, 1e-7);
+        nmse_arrays(&name, &got, &want, OP_BAR);
     }
 }
 
@@ -279,8 +290,8 @@ fn layer_norm_residual_matches_cpu() {
         n.forward_inplace(want.view_mut());
         let got = s2m_gpu::ops::layer_norm_residual(&ctx, a.view(), res.view(), n.weight.view(), n.bias.view(), 1e-5)
             .unwrap();
-        // NMSE ≤ 1e-7 (per-op bar); f32 statistics vs the CPU's f64
-        nmse_arrays(&format!("layernorm {rows}x{d}"), &got, &want, 1e-7);
+        // NMSE ≤ OP_BAR; f32 statistics vs the CPU's f64
+        nmse_arrays(&format!("layernorm {rows}x{d}"), &got, &want, OP_BAR);
     }
 }
 
@@ -342,11 +353,15 @@ fn denoiser_forward_matches_mdm() {
     let Some((_g, ctx)) = gpu("denoiser_forward_matches_mdm") else {
         return;
     };
-    // (d, heads, layers, ff, E, batch, frames): ragged everything; 70 frames = 71 keys (> 64)
-    for (i, &(d, heads, layers, ff, e, b, n)) in [(32, 2, 2, 64, 16, 2, 12), (48, 3, 1, 80, 12, 1, 70)]
-        .iter()
-        .enumerate()
-    {
+    // (d, heads, layers, ff, E, batch, frames): ragged everything; 70 frames = 71 keys (> 64);
+    // d 128 with ONE head of 128 and 300 frames (the paper's 10 s window): the widest head and
+    // the longest key loop the kernels see, at a size lavapipe runs in about a second.
+    let cases = [
+        (32, 2, 2, 64, 16, 2, 12),
+        (48, 3, 1, 80, 12, 1, 70),
+        (128, 1, 1, 256, 32, 1, 300),
+    ];
+    for (i, &(d, heads, layers, ff, e, b, n)) in cases.iter().enumerate() {
         let mdm = random_mdm(denoiser_config(d, heads, layers, ff, e), 10 + i as u64);
         let mut r = Rng::new(20 + i as u64);
         let x_t = r.a3(b, n, 129, 1.0);
@@ -356,9 +371,9 @@ fn denoiser_forward_matches_mdm() {
         for t in [0usize, 517, 999] {
             let want = mdm.forward(x_t.view(), t, prosody.view()).unwrap();
             let got = gpu_den.forward(x_t.view(), t, prosody.view()).unwrap();
-            // NMSE ≤ 1e-7 (per-op bar, held by the whole forward)
-            let name = format!("forward d{d} n{n} t{t}");
-            nmse_arrays(&name, &got, &want, 1e-7);
+            // NMSE ≤ OP_BAR, held by the whole forward
+            let name = format!("forward d{d} h{heads} n{n} t{t}");
+            nmse_arrays(&name, &got, &want, OP_BAR);
         }
     }
 }
@@ -393,8 +408,8 @@ fn ddim_cfg_request<'a>(
 fn check_sample(gpu_s: &mut GpuSampler, mdm: &Mdm, name: &str, req: &SampleRequest) {
     let want = CpuSampler::new(mdm).sample(req).unwrap();
     let got = gpu_s.sample(req).unwrap();
-    // NMSE ≤ 1e-6 (SPEC §9 GPU vs CPU full-sample bar)
-    nmse_arrays(name, &got, &want, 1e-6);
+    // NMSE ≤ SAMPLE_BAR (SPEC §9's contract is 1e-6; see SAMPLE_BAR)
+    nmse_arrays(name, &got, &want, SAMPLE_BAR);
 }
 
 fn compare_samples(ctx: &Arc<GpuContext>, mdm: &Mdm, frames: usize, cases: &[SampleCase]) {
@@ -475,6 +490,20 @@ fn sampling_loop_traffic_invariants() {
     assert!(!run(2, 12).allocated);
     assert!(!run(1, 5).allocated);
     assert!(run(2, 20).allocated);
+
+    // Unguided then guided at the same batch × frames: x is the same size but the forward now
+    // runs 2B sequences, so every activation buffer but x/z must grow.
+    let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+    let prosody = Rng::new(10).a2(2, 16, 0.3);
+    let mut req = ddim_cfg_request(prosody.view(), 12, &sched, &noise);
+    req.guidance = 1.0;
+    s.sample(&req).unwrap();
+    assert!(s.last_stats().allocated);
+    req.guidance = 2.5;
+    let want = CpuSampler::new(&mdm).sample(&req).unwrap();
+    let got = s.sample(&req).unwrap();
+    assert!(s.last_stats().allocated, "{:?}", s.last_stats());
+    nmse_arrays("guided after unguided", &got, &want, SAMPLE_BAR);
 }
 
 #[test]
@@ -559,8 +588,8 @@ fn fixture_model_forward_matches_golden_and_cpu() {
     let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
     let got = den.forward(x2.view(), t, prosody.view()).unwrap();
     let cpu = mdm.forward(x2.view(), t, prosody.view()).unwrap();
-    // GPU vs CPU: NMSE ≤ 1e-7 (per-op bar)
-    nmse_arrays("fixture forward GPU vs CPU", &got, &cpu, 1e-7);
+    // GPU vs CPU: NMSE ≤ OP_BAR
+    nmse_arrays("fixture forward GPU vs CPU", &got, &cpu, OP_BAR);
     for (i, key) in ["cond.x0", "null.x0"].iter().enumerate() {
         let want = root.get2(key, [n, 129]).unwrap();
         let g = got.index_axis(Axis(0), i).to_owned();
