@@ -35,6 +35,14 @@ pub fn is_software(info: &wgpu::AdapterInfo) -> bool {
             .any(|s| name.contains(s))
 }
 
+/// Elements actually allocated for a storage buffer of `len` f32: at least one vec4, rounded up
+/// to a whole number of vec4s (16 bytes). Kernels may therefore bind any storage buffer as
+/// `array<vec4<f32>>` (`matmul.wgsl` does) without a partial last element, and wgpu never sees
+/// a zero-sized binding.
+pub fn storage_len(len: usize) -> usize {
+    len.max(1).div_ceil(4) * 4
+}
+
 fn type_rank(t: wgpu::DeviceType) -> u32 {
     match t {
         wgpu::DeviceType::DiscreteGpu => 4,
@@ -262,11 +270,17 @@ impl GpuContext {
             })
     }
 
-    /// A storage buffer initialised with `data` (usable as copy source and destination).
+    /// A storage buffer initialised with `data` (usable as copy source and destination),
+    /// zero-padded to a whole number of vec4s (see [`storage_len`]).
     pub fn storage_init(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
-        // wgpu rejects zero-sized bindings; keep at least one element.
-        let fallback = [0f32];
-        let data = if data.is_empty() { &fallback[..] } else { data };
+        let len = storage_len(data.len());
+        let padded;
+        let data = if len == data.len() {
+            data
+        } else {
+            padded = [data, &[0f32; 4][..len - data.len()]].concat();
+            &padded[..]
+        };
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(label),
             contents: bytemuck::cast_slice(data),
@@ -274,11 +288,11 @@ impl GpuContext {
         })
     }
 
-    /// A zeroed storage buffer of `len` f32 (at least 1).
+    /// A zeroed storage buffer of `len` f32, rounded up as [`storage_len`] says.
     pub fn storage_zeroed(&self, label: &str, len: usize) -> wgpu::Buffer {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
-            size: (len.max(1) * 4) as u64,
+            size: (storage_len(len) * 4) as u64,
             usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
             mapped_at_creation: false,
         })
@@ -385,6 +399,15 @@ fn one_line(s: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn storage_is_whole_vec4s() {
+        assert_eq!(storage_len(0), 4);
+        assert_eq!(storage_len(1), 4);
+        assert_eq!(storage_len(4), 4);
+        assert_eq!(storage_len(5), 8);
+        assert_eq!(storage_len(129), 132);
+    }
 
     fn info(name: &str, t: wgpu::DeviceType) -> wgpu::AdapterInfo {
         wgpu::AdapterInfo {

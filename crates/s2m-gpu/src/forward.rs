@@ -105,7 +105,7 @@ impl Sizes {
         let cap = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         let worst = self.buffers().into_iter().max_by_key(|b| b.1).unwrap_or(("x", self.x));
         let (name, elems) = worst;
-        let bytes = elems as u64 * 4;
+        let bytes = crate::context::storage_len(elems) as u64 * 4;
         if bytes > cap || elems as u64 > u64::from(u32::MAX) {
             return Err(Error::Unsupported(format!(
                 "activation buffer {name} of {bytes} bytes exceeds the device's largest storage buffer \
@@ -241,7 +241,7 @@ impl Builder<'_> {
         self.push(
             label,
             flops,
-            Kernel::Matmul(act),
+            Kernel::matmul(act, l.in_dim),
             &p,
             &[x, &l.w, &l.b, y],
             matmul_groups(m, l.out_dim),

@@ -167,7 +167,12 @@ pub enum Act {
 /// Every kernel (entry point + overrides) this crate launches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Kernel {
-    Matmul(Act),
+    /// `matmul.wgsl` with epilogue `act`; `x4`: stage x with vec4 loads (requires k % 4 == 0,
+    /// see [`Kernel::matmul`]).
+    Matmul {
+        act: Act,
+        x4: bool,
+    },
     Attention,
     LayerNorm,
     Embed,
@@ -176,6 +181,17 @@ pub enum Kernel {
     Gelu,
     Silu,
     Peak,
+}
+
+impl Kernel {
+    /// The matmul variant for inner dimension `k`: vec4 loads of x whenever k % 4 == 0 (rows of
+    /// x start on a vec4 boundary then), scalar loads otherwise.
+    pub fn matmul(act: Act, k: usize) -> Self {
+        Kernel::Matmul {
+            act,
+            x4: k.is_multiple_of(4),
+        }
+    }
 }
 
 /// One recorded kernel launch.
@@ -195,7 +211,8 @@ struct Family {
 #[derive(Debug)]
 pub struct Kernels {
     matmul_fam: Family,
-    matmul: [wgpu::ComputePipeline; 3],
+    /// `[x4 as usize][act]`
+    matmul: [[wgpu::ComputePipeline; 3]; 2],
     attention_fam: Family,
     attention: wgpu::ComputePipeline,
     layernorm_fam: Family,
@@ -284,8 +301,17 @@ impl Kernels {
         let (matmul_fam, pl) = family(device, "matmul", &[Read, Read, Read, ReadWrite]);
         let m = shaders::MATMUL.module(device);
         let wg = [("WG_X", f64::from(MATMUL_WG_X)), ("WG_Y", f64::from(MATMUL_WG_Y))];
-        let mm = |act: f64, label: &str| pipeline(device, &pl, &m, label, "main", &[wg[0], wg[1], ("ACT", act)]);
-        let matmul = [mm(0.0, "matmul"), mm(1.0, "matmul+gelu"), mm(2.0, "matmul+silu")];
+        let mm = |act: f64, x4: bool, label: &str| {
+            let x4 = ("X4", if x4 { 1.0 } else { 0.0 });
+            pipeline(device, &pl, &m, label, "main", &[wg[0], wg[1], ("ACT", act), x4])
+        };
+        let matmul = [false, true].map(|x4| {
+            [
+                mm(0.0, x4, "matmul"),
+                mm(1.0, x4, "matmul+gelu"),
+                mm(2.0, x4, "matmul+silu"),
+            ]
+        });
 
         let (attention_fam, pl) = family(device, "attention", &[Read, ReadWrite]);
         let m = shaders::ATTENTION.module(device);
@@ -337,9 +363,14 @@ impl Kernels {
     /// The pipeline of `kernel`.
     pub fn pipeline(&self, kernel: Kernel) -> &wgpu::ComputePipeline {
         match kernel {
-            Kernel::Matmul(Act::None) => &self.matmul[0],
-            Kernel::Matmul(Act::Gelu) => &self.matmul[1],
-            Kernel::Matmul(Act::Silu) => &self.matmul[2],
+            Kernel::Matmul { act, x4 } => {
+                let a = match act {
+                    Act::None => 0,
+                    Act::Gelu => 1,
+                    Act::Silu => 2,
+                };
+                &self.matmul[usize::from(x4)][a]
+            }
             Kernel::Attention => &self.attention,
             Kernel::LayerNorm => &self.layernorm,
             Kernel::Embed => &self.embed,
@@ -353,7 +384,7 @@ impl Kernels {
 
     fn layout(&self, kernel: Kernel) -> &wgpu::BindGroupLayout {
         match kernel {
-            Kernel::Matmul(_) => &self.matmul_fam.layout,
+            Kernel::Matmul { .. } => &self.matmul_fam.layout,
             Kernel::Attention => &self.attention_fam.layout,
             Kernel::LayerNorm => &self.layernorm_fam.layout,
             Kernel::Embed => &self.embed_fam.layout,

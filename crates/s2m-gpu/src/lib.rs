@@ -11,8 +11,8 @@
 //!   recorded launch list ([`GpuDenoiser`]); [`sampler`]: [`GpuSampler`] and its [`SampleStats`].
 //!
 //! Conventions: row-major f32 everywhere; activations `[rows, features]`; the only layout that
-//! differs from PyTorch is a Linear weight, stored transposed `[in, out]` on the device (see
-//! [`weights::relayout_linear`]). The prosody encoder (ECAPA-TDNN) stays on the CPU: it runs
+//! differs from PyTorch is a Linear weight, stored transposed `[in, out4]` (rows zero-padded to
+//! a multiple of 4 for vec4 loads) on the device (see [`weights::relayout_linear`]). The prosody encoder (ECAPA-TDNN) stays on the CPU: it runs
 //! once per clip.
 
 pub mod context;

@@ -75,7 +75,7 @@ pub fn linear(
     let y = vec![0f32; m * n];
     let out = run_one(
         ctx,
-        Kernel::Matmul(act),
+        Kernel::matmul(act, k),
         &p,
         &[&contiguous(x), &relayout_linear(w), &b.to_vec(), &y],
         3,

@@ -1,9 +1,9 @@
 //! The denoiser's weights, resident on the device.
 //!
 //! Uploaded once from an [`s2m_core::mdm::Mdm`] (PyTorch layouts). The only re-layout is
-//! [`relayout_linear`]: every Linear weight `[out, in]` is stored transposed `[in, out]`, the
-//! layout `matmul.wgsl` streams along the output features. Biases, LayerNorm γ/β and the
-//! positional-encoding table are stored as they are.
+//! [`relayout_linear`]: every Linear weight `[out, in]` is stored transposed `[in, out4]`, rows
+//! zero-padded to a multiple of 4 — the layout `matmul.wgsl` streams along the output features
+//! with vec4 loads. Biases, LayerNorm γ/β and the positional-encoding table are stored as they are.
 
 use ndarray::ArrayView2;
 use s2m_core::config::DenoiserConfig;
@@ -14,17 +14,20 @@ use crate::kernels::MAX_HEAD_DIM;
 use crate::{Error, GpuContext, Result};
 
 /// THE weight re-layout of this crate: a PyTorch Linear weight `w [out, in]` (row-major) →
-/// `wᵀ [in, out]` (row-major), i.e. `out[i·n_out + o] = w[o, i]`.
+/// `wᵀ [in, out4]` (row-major) with `out4 = ceil(out / 4)·4` and zeros in the padding columns,
+/// i.e. `out[i·out4 + o] = w[o, i]`. Every row then starts on a vec4 boundary, which is what
+/// `matmul.wgsl`'s vec4 loads of w need for any `out` (129 included).
 pub fn relayout_linear(w: ArrayView2<'_, f32>) -> Vec<f32> {
     let (n_out, n_in) = w.dim();
-    let mut out = vec![0f32; n_out * n_in];
+    let n4 = n_out.div_ceil(4) * 4;
+    let mut out = vec![0f32; n4 * n_in];
     for ((o, i), &v) in w.indexed_iter() {
-        out[i * n_out + o] = v;
+        out[i * n4 + o] = v;
     }
     out
 }
 
-/// A Linear layer on the device: `w` is `[in, out]` (see [`relayout_linear`]), `b` is `[out]`.
+/// A Linear layer on the device: `w` is `[in, out4]` (see [`relayout_linear`]), `b` is `[out]`.
 #[derive(Debug)]
 pub struct GpuLinear {
     pub w: wgpu::Buffer,
@@ -185,10 +188,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn relayout_is_transpose() {
+    fn relayout_is_transpose_with_rows_padded_to_vec4() {
         let w = ndarray::array![[1.0f32, 2.0, 3.0], [4.0, 5.0, 6.0]]; // [out 2, in 3]
-        assert_eq!(relayout_linear(w.view()), vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0]);
-        let t = w.t(); // a non-standard-layout view works too
-        assert_eq!(relayout_linear(t), vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        #[rustfmt::skip]
+        let want = vec![
+            1.0, 4.0, 0.0, 0.0,
+            2.0, 5.0, 0.0, 0.0,
+            3.0, 6.0, 0.0, 0.0,
+        ];
+        assert_eq!(relayout_linear(w.view()), want);
+        let t = w.t(); // a non-standard-layout view works too: [out 3, in 2]
+        assert_eq!(relayout_linear(t), vec![1.0, 2.0, 3.0, 0.0, 4.0, 5.0, 6.0, 0.0]);
+        // out already a multiple of 4: a plain transpose
+        let w4 = ndarray::Array2::from_shape_fn((4, 2), |(o, i)| (o * 2 + i) as f32);
+        assert_eq!(relayout_linear(w4.view()), vec![0.0, 2.0, 4.0, 6.0, 1.0, 3.0, 5.0, 7.0]);
     }
 }

@@ -167,7 +167,9 @@ fn matmul_matches_linear_on_ragged_shapes() {
         return;
     };
     let mut r = Rng::new(1);
-    // (m, in, out): single elements, shapes below / above / not multiples of the 64×64×16 tile
+    // (m, in, out): single elements, shapes below / above / not multiples of the 64×64×16 tile;
+    // in % 4 == 0 takes the vec4-x variant (16, 32, 20: a partial last k slab), the rest the
+    // scalar one; out % 4 != 0 exercises w's zero-padded rows (7, 129, 3, 65)
     for &(m, k, n) in &[
         (1, 1, 1),
         (3, 5, 7),
@@ -176,6 +178,7 @@ fn matmul_matches_linear_on_ragged_shapes() {
         (130, 33, 3),
         (13, 129, 32),
         (1, 32, 96),
+        (33, 20, 65),
     ] {
         let x = r.a2(m, k, 1.0);
         let lin = r.linear(k, n);
