@@ -7,19 +7,65 @@ from s2m_export.make_fixtures import FILES, make_fixtures
 from conftest import FIXTURES
 
 
+# Regenerated vs committed fixtures, when the bytes differ (another CPU): rel L2 per float tensor.
+# PyTorch's float32 kernels (Sleef vectorised log/exp, MKL GEMM, oneDNN convolutions) round
+# differently per CPU vector ISA, and torchaudio builds its mel banks with a float32 log even on
+# the float64 fbank path. Measured between the AVX2-class machine that wrote the committed files
+# and an AVX-512 machine: rel L2 <= 1.2e-6 per tensor (max abs 7.7e-5 on log-mels of magnitude
+# ~20); schedule and model files stay byte-identical. 1e-5 is SPEC §9's denoiser bar.
+REL_L2_BAR = 1e-5
+# Ill-conditioned by construction, compared with a looser bar: the chirp's float32 fbank takes
+# logs of mel energies ~1e-12 of the peak, where float32 rounding moves single cells by up to
+# 1 nat (SPEC §9; the Rust test holds these cells to "no farther than torchaudio's own float64
+# path" instead). Measured across the two CPUs: rel L2 7.0e-4.
+ILL_CONDITIONED = {("fbank.safetensors", "chirp.fbank_f32"): 1e-2}
+
+
+def _rel_l2(a, b):
+    a, b = a.double(), b.double()
+    return float((a - b).norm() / b.norm().clamp_min(1e-300))
+
+
 def test_make_fixtures_reproduces_committed_files(tmp_path):
-    """Byte-identical on the machine that generated them (torch 2.11.0 CPU, 1 thread).
-    On another CPU, float rounding in vectorised kernels may differ; then compare the
-    tensors with the SPEC §9 bars instead of bytes."""
+    """The committed generator reproduces the committed fixtures: byte-identical on a machine
+    like the one that wrote them (torch 2.11.0 CPU, 1 thread); on another CPU the same files,
+    keys, shapes, dtypes and metadata, integer tensors exact, and float tensors within
+    REL_L2_BAR (see above for why bytes can differ)."""
+    import torch
+    from safetensors.torch import load_file
+
     written = make_fixtures(tmp_path)
     assert sorted(p.name for p in written) == sorted(FILES)
     total = 0
     for p in written:
         ref = FIXTURES / p.name
         assert ref.exists(), f"missing committed fixture {ref}"
-        assert p.read_bytes() == ref.read_bytes(), f"{p.name} differs from the committed file"
         assert p.stat().st_size < 1_000_000
         total += p.stat().st_size
+        if p.read_bytes() == ref.read_bytes():
+            continue
+        with safe_open(str(p), framework="pt") as f_new, safe_open(str(ref), framework="pt") as f_ref:
+            assert f_new.metadata() == f_ref.metadata(), f"{p.name}: metadata differs"
+        new, old = load_file(str(p)), load_file(str(ref))
+        assert sorted(new) == sorted(old), f"{p.name}: keys differ"
+        worst = (0.0, None)
+        for k, a in new.items():
+            b = old[k]
+            assert a.dtype == b.dtype and a.shape == b.shape, f"{p.name} {k}: {a.dtype}{tuple(a.shape)} vs {b.dtype}{tuple(b.shape)}"
+            if not a.dtype.is_floating_point:
+                assert torch.equal(a, b), f"{p.name} {k}: integer tensor differs"
+                continue
+            bar = ILL_CONDITIONED.get((p.name, k), REL_L2_BAR)
+            r = _rel_l2(a, b)
+            if bar == REL_L2_BAR and r > worst[0]:
+                worst = (r, k)
+            if r > bar:
+                i = int((a.double() - b.double()).abs().argmax())
+                raise AssertionError(
+                    f"{p.name} {k}: rel L2 {r:.3e} > {bar:.0e}; worst flat index {i}: "
+                    f"{a.flatten()[i].item()!r} vs committed {b.flatten()[i].item()!r}"
+                )
+        print(f"{p.name}: not byte-identical (another CPU); worst rel L2 {worst[0]:.2e} ({worst[1]})")
     assert total < 5_000_000
 
 
