@@ -10,7 +10,7 @@ from conftest import FIXTURES
 # Regenerated vs committed fixtures, when the bytes differ (another CPU): rel L2 per float tensor.
 # PyTorch's float32 kernels (Sleef vectorised log/exp, MKL GEMM, oneDNN convolutions) round
 # differently per CPU vector ISA, and torchaudio builds its mel banks with a float32 log even on
-# the float64 fbank path. Measured between the AVX2-class machine that wrote the committed files
+# the float64 fbank path. Measured between the machine that wrote the committed files
 # and an AVX-512 machine: rel L2 <= 1.2e-6 per tensor (max abs 7.7e-5 on log-mels of magnitude
 # ~20); schedule and model files stay byte-identical. 1e-5 is SPEC §9's denoiser bar.
 REL_L2_BAR = 1e-5
