@@ -226,9 +226,8 @@ def make_samples(model: S2MModel) -> dict[str, Tensor]:
     out["noise.seed"] = torch.tensor([NOISE_SEED], dtype=torch.int64)
     out["noise.head"] = torch.from_numpy(noise.normals(NOISE_SEED, 64))
     gen = torch.Generator().manual_seed(41)
-    for run, (spacing, sampler, eta) in RUNS.items():
+    def seeded_run(run, spacing, sampler, eta, prosody):
         seed = RUN_SEEDS[run]
-        prosody = _unit(gen, e)
         steps = diffusion.Schedule.make(spacing).num_steps
         nz = diffusion.portable_sample_noise(seed, steps, N_FRAMES, dim)
         x0 = run_sampler(model, prosody, nz, spacing, sampler, eta)
@@ -236,6 +235,9 @@ def make_samples(model: S2MModel) -> dict[str, Tensor]:
         out[f"{run}.prosody"] = prosody
         out[f"{run}.x0"] = x0
         out[f"{run}.motion"] = x0 * model.motion_std + model.motion_mean
+
+    for run, (spacing, sampler, eta) in RUNS.items():
+        seeded_run(run, spacing, sampler, eta, _unit(gen, e))
     ig = torch.Generator().manual_seed(INJECTED_SEED)
     inj = torch.randn(11, N_FRAMES, dim, generator=ig)
     prosody = _unit(gen, e)
@@ -263,15 +265,7 @@ def make_samples(model: S2MModel) -> dict[str, Tensor]:
         out[f"cli.{run}.motion"] = x0 * model.motion_std + model.motion_mean
     pg = torch.Generator().manual_seed(DDPM50_PROSODY_SEED)
     for run, (spacing, sampler, eta) in LATE_RUNS.items():
-        seed = RUN_SEEDS[run]
-        prosody = _unit(pg, e)
-        steps = diffusion.Schedule.make(spacing).num_steps
-        nz = diffusion.portable_sample_noise(seed, steps, N_FRAMES, dim)
-        x0 = run_sampler(model, prosody, nz, spacing, sampler, eta)
-        out[f"{run}.seed"] = torch.tensor([seed], dtype=torch.int64)
-        out[f"{run}.prosody"] = prosody
-        out[f"{run}.x0"] = x0
-        out[f"{run}.motion"] = x0 * model.motion_std + model.motion_mean
+        seeded_run(run, spacing, sampler, eta, _unit(pg, e))
     return out
 
 
