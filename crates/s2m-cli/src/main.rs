@@ -2,12 +2,12 @@
 //! cause chain joined by ": "), 2 usage error (from clap).
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use ndarray::{Array1, Array3, Array4, ArrayD, Axis, Ix1};
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 
@@ -76,9 +76,9 @@ struct GenerateArgs {
     steps: Option<usize>,
     #[arg(long, value_enum, default_value_t = SamplerArg::Ddpm)]
     sampler: SamplerArg,
-    /// DDIM η (0 = deterministic).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    eta: f32,
+    /// DDIM η (default 0 = deterministic); only with --sampler ddim.
+    #[arg(long, allow_hyphen_values = true)]
+    eta: Option<f32>,
     /// Classifier-free guidance scale (default: the model's, 2.5).
     #[arg(long, allow_hyphen_values = true)]
     guidance: Option<f32>,
@@ -102,7 +102,7 @@ struct GenerateArgs {
     downmix: DownmixArg,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum SamplerArg {
     Ddpm,
     Ddim,
@@ -135,6 +135,18 @@ impl From<DownmixArg> for Downmix {
 fn main() -> ExitCode {
     quiet_headless_vulkan();
     let cli = Cli::parse();
+    if let Command::Generate(g) = &cli.command
+        && g.eta.is_some()
+        && g.sampler != SamplerArg::Ddim
+    {
+        // A usage error (exit 2), like clap's own: η has no meaning for DDPM.
+        Cli::command()
+            .error(
+                clap::error::ErrorKind::ArgumentConflict,
+                "--eta applies to --sampler ddim only (DDPM's variance is fixed)",
+            )
+            .exit();
+    }
     let level = match cli.verbose {
         0 => "warn",
         1 => "info",
@@ -197,8 +209,10 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Generate(args) => generate(args),
         Command::Fbank { audio, output, downmix } => {
+            check_output_path(&output)?;
             let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
-            let feats = s2m::core::audio::fbank_from_waveform(&wave)?;
+            // Read errors name the file already; the content checks after it do not.
+            let feats = s2m::core::audio::fbank_from_waveform(&wave).with_context(|| audio.display().to_string())?;
             write_npy_atomic(&output, &feats)
         }
         Command::Prosody {
@@ -207,9 +221,13 @@ fn run(cli: Cli) -> Result<()> {
             output,
             downmix,
         } => {
+            check_output_path(&output)?;
             let model = Model::load(&model)?;
-            let wave = s2m::core::pipeline::load_16k(&AudioInput::Path(&audio), downmix.into())?;
-            let e = model.prosody(&wave)?;
+            let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
+            // Read errors name the file already; the resampling and content checks do not.
+            let e = s2m::core::audio::resample_to_16k(&wave)
+                .and_then(|w| model.prosody(&w))
+                .with_context(|| audio.display().to_string())?;
             write_npy_atomic(&output, &e)
         }
         Command::Info { model, json } => info(&model, json),
@@ -217,11 +235,14 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn generate(a: GenerateArgs) -> Result<()> {
+    check_output_path(&a.output)?;
     let model = Model::load(&a.model)?;
     let mut opts = GenerateOptions {
         sampler: match a.sampler {
             SamplerArg::Ddpm => SamplerKind::Ddpm,
-            SamplerArg::Ddim => SamplerKind::Ddim { eta: a.eta },
+            SamplerArg::Ddim => SamplerKind::Ddim {
+                eta: a.eta.unwrap_or(0.0),
+            },
         },
         steps: a.steps,
         guidance: a.guidance,
@@ -279,9 +300,65 @@ fn split_noise(arr: ArrayD<f32>) -> Result<(Array3<f32>, Option<Array4<f32>>)> {
     }
 }
 
+/// Largest .npy input (`--noise`, `--prosody`) read: 1 GiB.
+const MAX_NPY_BYTES: u64 = 1 << 30;
+
+/// Read a float32 .npy file. The header's shape is checked against the bytes actually present
+/// before the array is allocated, so a corrupt header cannot ask for terabytes.
 fn read_npy(path: &Path) -> Result<ArrayD<f32>> {
     let f = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
-    ArrayD::<f32>::read_npy(BufReader::new(f)).with_context(|| format!("{}: not a float32 .npy array", path.display()))
+    let len = f
+        .metadata()
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .len();
+    if len > MAX_NPY_BYTES {
+        bail!(
+            "{}: {len} bytes is larger than the {MAX_NPY_BYTES} bytes accepted for a .npy input",
+            path.display()
+        );
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    BufReader::new(f)
+        .read_to_end(&mut bytes)
+        .with_context(|| format!("{}: read failed", path.display()))?;
+    let mut rest = bytes.as_slice();
+    let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
+        .with_context(|| format!("{}: not a float32 .npy array", path.display()))?;
+    let need = header
+        .shape
+        .iter()
+        .try_fold(4usize, |acc, &d| acc.checked_mul(d))
+        .filter(|&n| n <= rest.len());
+    if need.is_none() {
+        bail!(
+            "{}: the .npy header claims shape {:?} (float32) but the file holds only {} data bytes (truncated or corrupt)",
+            path.display(),
+            header.shape,
+            rest.len()
+        );
+    }
+    ArrayD::<f32>::read_npy(bytes.as_slice()).with_context(|| format!("{}: not a float32 .npy array", path.display()))
+}
+
+/// Refuse an output path that cannot receive a file before doing any work: a directory (or a
+/// path ending in `/`), or an existing non-regular file (a device or FIFO would be replaced by
+/// the rename, not written to).
+fn check_output_path(path: &Path) -> Result<()> {
+    if path.file_name().is_none() || path.as_os_str().to_string_lossy().ends_with('/') {
+        bail!("{}: output must be a file path, not a directory", path.display());
+    }
+    if let Ok(meta) = std::fs::metadata(path) {
+        if meta.is_dir() {
+            bail!("{}: output is an existing directory", path.display());
+        }
+        if !meta.is_file() {
+            bail!(
+                "{}: output exists and is not a regular file (outputs are written to a temporary file and renamed)",
+                path.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Write an array as .npy to a temporary file beside `path`, then rename it into place, so a
@@ -295,13 +372,15 @@ where
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
+    check_output_path(path)?;
     let name = path
         .file_name()
         .with_context(|| format!("{}: not a file path", path.display()))?;
     std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create the output directory", dir.display()))?;
     let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
     let result = (|| -> Result<()> {
-        let f = File::create(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
+        let f = File::create(&tmp)
+            .with_context(|| format!("{}: cannot create the temporary file {}", path.display(), tmp.display()))?;
         let mut w = BufWriter::new(f);
         arr.write_npy(&mut w)
             .with_context(|| format!("{}: write failed", tmp.display()))?;

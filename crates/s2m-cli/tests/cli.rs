@@ -267,6 +267,16 @@ fn unknown_flag_is_a_usage_error() {
 }
 
 #[test]
+fn eta_without_ddim_is_a_usage_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.npy");
+    let r = generate(Path::new("x.wav"), &model(), &out, &[("--eta", "0.5")]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--eta applies to --sampler ddim only"));
+    assert!(!out.exists());
+}
+
+#[test]
 fn device_gpu_matches_device_cpu() {
     if let Err(e) = s2m::gpu::GpuContext::new(s2m::gpu::AdapterPolicy::AllowSoftware) {
         assert!(
@@ -305,4 +315,159 @@ fn device_gpu_matches_device_cpu() {
         outs[0].shape(),
         1e-6,
     );
+}
+
+/// An edit of one tensor's raw bytes: its key and the edit.
+type TensorEdit<'a> = (&'a str, &'a dyn Fn(&mut Vec<u8>));
+
+/// The fixture model rewritten: `edit_config` changes the metadata's config JSON, `edit_tensor`
+/// the raw bytes of one tensor.
+fn rewritten_model(path: &Path, edit_config: impl FnOnce(&mut serde_json::Value), edit_tensor: Option<TensorEdit<'_>>) {
+    let bytes = std::fs::read(model()).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = meta.metadata().clone().unwrap();
+    let mut cfg: serde_json::Value = serde_json::from_str(&meta["config"]).unwrap();
+    edit_config(&mut cfg);
+    meta.insert("config".into(), cfg.to_string());
+    let owned: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(k, t)| {
+            let mut data = t.data().to_vec();
+            if let Some((key, f)) = &edit_tensor
+                && k == *key
+            {
+                f(&mut data);
+            }
+            (k, t.dtype(), t.shape().to_vec(), data)
+        })
+        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = owned
+        .iter()
+        .map(|(k, d, s, b)| {
+            (
+                k.clone(),
+                safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+            )
+        })
+        .collect();
+    safetensors::serialize_to_file(views, Some(meta), path).unwrap();
+}
+
+#[test]
+fn hostile_models_fail_at_load_naming_file_and_cause() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.wav");
+    write_wav(&good, &speechy(16000, 16000.0), 16000);
+    let out = dir.path().join("out.npy");
+    const QUICK: &[(&str, &str)] = &[("--device", "cpu"), ("--steps", "2"), ("--sampler", "ddim")];
+
+    // A max_len of 10^12 used to allocate the pe table (10^12 × d floats) and abort.
+    let huge = dir.path().join("huge_max_len.safetensors");
+    rewritten_model(&huge, |c| c["denoiser"]["max_len"] = 1_000_000_000_000u64.into(), None);
+    for r in [generate(&good, &huge, &out, QUICK), s2m(&["info", p(&huge)])] {
+        assert_clean_failure(&r, "huge_max_len.safetensors", &out);
+        assert!(String::from_utf8_lossy(&r.stderr).contains("max_len"));
+    }
+
+    // A NaN weight is refused at load, naming the tensor (it used to surface as an anonymous
+    // "denoiser input x_t" NaN; `s2m prosody` wrote a NaN embedding).
+    let nan = dir.path().join("nan.safetensors");
+    let key = "prosody_encoder.fc.weight";
+    rewritten_model(
+        &nan,
+        |_| {},
+        Some((key, &|b| b[..4].copy_from_slice(&f32::NAN.to_le_bytes()))),
+    );
+    let e = dir.path().join("e.npy");
+    for (r, o) in [
+        (generate(&good, &nan, &out, QUICK), &out),
+        (s2m(&["prosody", p(&good), "--model", p(&nan), "-o", p(&e)]), &e),
+    ] {
+        assert_clean_failure(&r, key, o);
+        assert!(String::from_utf8_lossy(&r.stderr).contains("nan.safetensors"));
+    }
+
+    // gcmvn_std = 0 would divide the fbank by zero.
+    let zero = dir.path().join("zero_std.safetensors");
+    rewritten_model(&zero, |_| {}, Some(("gcmvn_std", &|b| b.fill(0))));
+    assert_clean_failure(&generate(&good, &zero, &out, QUICK), "gcmvn_std", &out);
+}
+
+#[test]
+fn hostile_audio_and_arguments_fail_before_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.wav");
+    write_wav(&good, &speechy(16000, 16000.0), 16000);
+    let out = dir.path().join("out.npy");
+    const QUICK: &[(&str, &str)] = &[("--device", "cpu"), ("--steps", "2"), ("--sampler", "ddim")];
+
+    // A header claiming 10 hours of 16-bit mono over 1 s of data: refused from the header.
+    let mut bytes = std::fs::read(&good).unwrap();
+    assert_eq!(&bytes[36..40], b"data");
+    bytes[40..44].copy_from_slice(&(10 * 3600 * 16000 * 2u32).to_le_bytes());
+    let ten_h = dir.path().join("ten_hours.wav");
+    std::fs::write(&ten_h, &bytes).unwrap();
+    for r in [
+        generate(&ten_h, &model(), &out, QUICK),
+        s2m(&["fbank", p(&ten_h), "-o", p(&out)]),
+    ] {
+        assert_clean_failure(&r, "ten_hours.wav", &out);
+        assert!(String::from_utf8_lossy(&r.stderr).contains("too long"));
+    }
+
+    // 640000 samples at 1 Hz would resample to 1.02e10 samples (41 GB) and abort.
+    let slow = dir.path().join("one_hz.wav");
+    write_wav(&slow, &vec![0.1; 640_000], 1);
+    for r in [
+        generate(&slow, &model(), &out, QUICK),
+        s2m(&["fbank", p(&slow), "-o", p(&out)]),
+    ] {
+        assert_clean_failure(&r, "one_hz.wav", &out);
+        assert!(String::from_utf8_lossy(&r.stderr).contains("too long"));
+    }
+
+    // Too-short audio names the file too.
+    let short = dir.path().join("short.wav");
+    write_wav(&short, &speechy(300, 16000.0), 16000);
+    assert_clean_failure(&generate(&short, &model(), &out, QUICK), "short.wav", &out);
+    assert_clean_failure(&s2m(&["fbank", p(&short), "-o", p(&out)]), "short.wav", &out);
+
+    // --num-samples 100000 used to allocate gigabytes and abort.
+    let mut opts = QUICK.to_vec();
+    opts.push(("--num-samples", "100000"));
+    assert_clean_failure(&generate(&good, &model(), &out, &opts), "num_samples", &out);
+
+    // A .npy header claiming 10^11 × 129 floats over 1 KiB of data.
+    let npy = dir.path().join("lying.npy");
+    let mut h = "{'descr': '<f4', 'fortran_order': False, 'shape': (100000000000, 129), }".to_string();
+    while !(10 + h.len() + 1).is_multiple_of(64) {
+        h.push(' ');
+    }
+    h.push('\n');
+    let mut b = b"\x93NUMPY\x01\x00".to_vec();
+    b.extend_from_slice(&(h.len() as u16).to_le_bytes());
+    b.extend_from_slice(h.as_bytes());
+    b.extend_from_slice(&[0; 1024]);
+    std::fs::write(&npy, b).unwrap();
+    for flag in ["--noise", "--prosody"] {
+        let mut opts = QUICK.to_vec();
+        opts.push((flag, p(&npy)));
+        assert_clean_failure(&generate(&good, &model(), &out, &opts), "lying.npy", &out);
+    }
+
+    // An output path that is a directory (or names one) fails before any work.
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    for o in [p(&sub).to_string(), format!("{}/new/", p(dir.path()))] {
+        let r = generate(&good, &model(), Path::new(&o), QUICK);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains("directory") && !stderr.contains("panicked"), "{stderr}");
+        assert!(
+            sub.read_dir().unwrap().next().is_none(),
+            "nothing written into the directory"
+        );
+    }
 }

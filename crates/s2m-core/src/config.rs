@@ -16,6 +16,11 @@ use crate::weights::WeightsFile;
 /// The model-file format version(s) this crate reads.
 pub const SUPPORTED_FORMAT_VERSIONS: &[u32] = &[1];
 
+/// Largest `denoiser.max_len` accepted (rows of the positional-encoding table, which is built
+/// at load time as `max_len × latent_dim` floats; MDM uses 5000). A corrupt or hostile file
+/// claiming more is rejected instead of allocating gigabytes.
+pub const MAX_PE_ROWS: usize = 1 << 16;
+
 /// Everything needed to run a model file, as stored in its metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -441,6 +446,12 @@ impl DenoiserConfig {
         if self.max_len < 2 {
             return Err(bad(format!("denoiser.max_len = {} must be at least 2", self.max_len)));
         }
+        if self.max_len > MAX_PE_ROWS {
+            return Err(bad(format!(
+                "denoiser.max_len = {} exceeds the supported {MAX_PE_ROWS} (MDM uses 5000)",
+                self.max_len
+            )));
+        }
         if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
             return Err(bad(format!(
                 "denoiser.layer_norm_eps = {} must be positive",
@@ -624,5 +635,9 @@ pub(crate) mod tests {
         let mut c = tiny_json();
         c["denoiser"].as_object_mut().map(|o| o.remove("latent_dim"));
         assert!(err_of(&c).contains("latent_dim"));
+        // An absurd pe table (max_len × latent_dim floats, built at load) is refused up front.
+        let mut c = tiny_json();
+        c["denoiser"]["max_len"] = 1_000_000_000_000u64.into();
+        assert!(err_of(&c).contains("max_len = 1000000000000 exceeds"), "{}", err_of(&c));
     }
 }

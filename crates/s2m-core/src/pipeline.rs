@@ -58,6 +58,13 @@ impl Model {
         let dim = config.motion.dim;
         let gcmvn_mean = root.get1("gcmvn_mean", nmel)?;
         let gcmvn_std = root.get1("gcmvn_std", nmel)?;
+        if let Some(i) = gcmvn_std.iter().position(|&v| v <= 0.0) {
+            return Err(Error::Weights(format!(
+                "{}: tensor `gcmvn_std` has {} at index {i}; a standard deviation must be positive",
+                file.name(),
+                gcmvn_std[i]
+            )));
+        }
         let motion_mean = root.get1("motion_mean", dim)?;
         let motion_std = root.get1("motion_std", dim)?;
         let n_params = file.n_params();
@@ -84,7 +91,16 @@ impl Model {
     pub fn prosody(&self, samples_16k: &[f32]) -> Result<Array1<f32>> {
         let fbank = audio::fbank(samples_16k)?;
         let normed = audio::gcmvn(&fbank, &self.gcmvn_mean, &self.gcmvn_std);
-        self.prosody_encoder.forward(normed.view())
+        let e = self.prosody_encoder.forward(normed.view())?;
+        // Finite weights can still overflow f32; never hand out a NaN embedding.
+        if let Some(i) = e.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite(format!(
+                "{}: the prosody encoder produced {} at index {i} (its weights overflow f32)",
+                self.path.display(),
+                e[i]
+            )));
+        }
+        Ok(e)
     }
 
     /// Build the respaced schedule for these options (see [`GenerateOptions::steps`]).
@@ -101,6 +117,11 @@ impl Model {
 
 /// DDIM step count when none is given.
 pub const DEFAULT_DDIM_STEPS: usize = 50;
+
+/// Most motion samples one [`generate`] call draws (the batch is held in memory at once, twice
+/// for classifier-free guidance); more is an [`Error::InvalidArgument`] before anything is
+/// allocated. Draw larger sets in several calls with different seeds.
+pub const MAX_NUM_SAMPLES: usize = 256;
 
 /// Where the audio comes from.
 #[derive(Clone, Debug)]
@@ -204,26 +225,30 @@ pub fn generate(
     opts: &GenerateOptions,
     sampler: &mut dyn Sampler,
 ) -> Result<Motion> {
-    if opts.num_samples == 0 {
-        return Err(Error::InvalidArgument("num_samples must be at least 1".into()));
+    if opts.num_samples == 0 || opts.num_samples > MAX_NUM_SAMPLES {
+        return Err(Error::InvalidArgument(format!(
+            "num_samples = {} must be in 1..={MAX_NUM_SAMPLES}",
+            opts.num_samples
+        )));
+    }
+    // Refuse audio longer than the model's max_frames from its length alone, before decoding
+    // or resampling it (an hours-long file would otherwise cost gigabytes first).
+    let (what, claimed) = match input {
+        AudioInput::Path(p) => {
+            let h = audio::read_wav_header(p)?;
+            (format!("{}: ", p.display()), Some((h.frames, h.sample_rate)))
+        }
+        AudioInput::Samples { samples, sample_rate } => (
+            String::new(),
+            Some((samples.len() as u64, *sample_rate)).filter(|_| *sample_rate > 0),
+        ),
+    };
+    if let Some((n, rate)) = claimed {
+        let n16 = (u128::from(n) * u128::from(audio::SAMPLE_RATE)).div_ceil(u128::from(rate));
+        check_frames(model, &what, n16, true)?;
     }
     let wave = load_16k(input, opts.downmix)?;
-    let frames = model.frames_for(wave.len());
-    let max = model.config.motion.max_frames;
-    if frames == 0 {
-        return Err(Error::AudioContent(format!(
-            "audio too short: {} samples at 16 kHz give 0 motion frames at {} fps",
-            wave.len(),
-            model.config.motion.fps
-        )));
-    }
-    if frames > max {
-        return Err(Error::AudioContent(format!(
-            "audio too long: {:.2} s gives {frames} frames, this model generates at most {max} ({:.2} s); windowed generation of longer audio is not implemented yet",
-            wave.len() as f64 / audio::SAMPLE_RATE as f64,
-            max as f64 / model.config.motion.fps as f64
-        )));
-    }
+    let frames = check_frames(model, &what, wave.len() as u128, false)?;
     let prosody = match &opts.prosody {
         Some(e) => {
             let want = model.config.denoiser.prosody_dim;
@@ -272,6 +297,28 @@ pub fn generate(
         joint_names: model.config.motion.joint_names.clone(),
         prosody,
     })
+}
+
+/// Motion frames for `n16` samples at 16 kHz, or the "too short" / "too long" error (prefixed by
+/// `what`, the file). With `upper_only`, only the length limit is checked (`n16` is the length
+/// a header claims).
+fn check_frames(model: &Model, what: &str, n16: u128, upper_only: bool) -> Result<usize> {
+    let fps = model.config.motion.fps;
+    let max = model.config.motion.max_frames;
+    let frames = n16 * u128::from(fps) / u128::from(audio::SAMPLE_RATE);
+    if frames == 0 && !upper_only {
+        return Err(Error::AudioContent(format!(
+            "{what}audio too short: {n16} samples at 16 kHz give 0 motion frames at {fps} fps"
+        )));
+    }
+    if frames > max as u128 {
+        return Err(Error::AudioContent(format!(
+            "{what}audio too long: {:.2} s gives {frames} frames, this model generates at most {max} ({:.2} s); windowed generation of longer audio is not implemented yet",
+            n16 as f64 / f64::from(audio::SAMPLE_RATE),
+            max as f64 / f64::from(fps)
+        )));
+    }
+    Ok(frames as usize)
 }
 
 /// `x0 · std + mean` along the last axis.

@@ -7,6 +7,8 @@
 //!   the PyTorch module tree and no renaming table exists.
 //! - Getters are shape-checked (`get1`, `get2`, `get3`, `get`) and convert f32 / f16 / bf16 to
 //!   f32; any other dtype is an error naming the key and the dtype.
+//! - The shape-checked getters also reject NaN / infinite values (naming the key and the index);
+//!   `get_any` (fixtures and tools) does not.
 //! - Loading is strict both ways: a missing or mis-shaped tensor is an error naming the full key
 //!   (and both shapes), and [`WeightsFile::finish`] fails listing every tensor nobody read.
 //!
@@ -281,7 +283,16 @@ impl<'a> Weights<'a> {
                 self.file.name
             )));
         }
-        Ok(self.file.decode_f32(&key)?.1)
+        let v = self.file.decode_f32(&key)?.1;
+        // A model weight that is NaN or infinite can only give NaN motion: refuse it at load,
+        // naming the tensor, rather than failing mid-sampling with an anonymous non-finite value.
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(Error::Weights(format!(
+                "{}: tensor `{key}` holds {} at flat index {i}; model weights must be finite (corrupt file?)",
+                self.file.name, v[i]
+            )));
+        }
+        Ok(v)
     }
 
     /// Read a 1-D tensor of length `n`.
@@ -428,6 +439,36 @@ mod tests {
         assert_eq!(f.root().get1("b", 2).expect("bf16").to_vec(), vec![0.25, 3.0]);
         let err = f.root().get1("i", 1).expect_err("i32").to_string();
         assert!(err.contains("`i`") && err.contains("I32"), "{err}");
+    }
+
+    #[test]
+    fn non_finite_weights_are_rejected_by_the_checked_getters() {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let f = file_with(&[("l.weight", Dtype::F32, vec![2, 2], f32_bytes(&[1., 2., bad, 4.]))]);
+            let err = f
+                .root()
+                .pp("l")
+                .get2("weight", [2, 2])
+                .expect_err("non-finite")
+                .to_string();
+            assert!(
+                err.contains("<memory>") && err.contains("`l.weight`") && err.contains("index 2"),
+                "{err}"
+            );
+            // Tools reading fixtures may still see the raw values.
+            assert!(!f.root().get_any("l.weight").expect("get_any")[[1, 0]].is_finite());
+        }
+        // f16 overflows to infinity on decode are caught as well.
+        let h: Vec<u8> = [half::f16::INFINITY, half::f16::ONE]
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        let f = file_with(&[("h", Dtype::F16, vec![2], h)]);
+        assert!(f.root().get1("h", 2).is_err());
+        // A correctly shaped F64 tensor is refused by dtype (not reinterpreted).
+        let f = file_with(&[("d", Dtype::F64, vec![2], vec![0; 16])]);
+        let err = f.root().get1("d", 2).expect_err("f64").to_string();
+        assert!(err.contains("`d`") && err.contains("F64"), "{err}");
     }
 
     #[test]

@@ -32,8 +32,8 @@ pub use fbank::{
     FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS, PREEMPHASIS,
     TORCHAUDIO_MEL_LOG_ULPS, mel_banks, num_frames,
 };
-pub use resample::{LOWPASS_FILTER_WIDTH, MAX_KERNEL_COEFFS, ROLLOFF, Resampler, resample};
-pub use wav::{read_wav, read_wav_bytes, read_wav_from};
+pub use resample::{LOWPASS_FILTER_WIDTH, MAX_KERNEL_COEFFS, MAX_OUTPUT_SAMPLES, ROLLOFF, Resampler, resample};
+pub use wav::{MAX_WAV_SAMPLES, WavHeader, read_wav, read_wav_bytes, read_wav_from, read_wav_header};
 
 /// The model's sample rate in Hz.
 pub const SAMPLE_RATE: u32 = 16_000;
@@ -192,6 +192,20 @@ mod tests {
             sample_rate: 0,
         };
         assert!(fbank_from_waveform(&w).is_err());
+    }
+
+    #[test]
+    fn huge_upsampling_is_refused_before_allocating() {
+        // 20000 samples at 1 Hz would become 3.2e8 samples (1.3 GB) at 16 kHz.
+        let w = Waveform {
+            samples: vec![0.1; 20_000],
+            sample_rate: 1,
+        };
+        let e = fbank_from_waveform(&w).unwrap_err();
+        assert!(
+            matches!(e, Error::AudioContent(_)) && e.to_string().contains("320000000 samples at 16000 Hz"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -211,12 +211,26 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-/// Resample `x` from `from` Hz to `to` Hz (see the module docs; a copy when equal).
+/// Most samples [`resample`] produces: 2^28 (1 GiB of f32, about 4.7 h at 16 kHz). A long
+/// clip at a very low rate (1 Hz → 16 kHz multiplies the length by 16000) is refused before
+/// the output is allocated.
+pub const MAX_OUTPUT_SAMPLES: usize = 1 << 28;
+
+/// Resample `x` from `from` Hz to `to` Hz (see the module docs; a copy when equal). Errors when
+/// the output would exceed [`MAX_OUTPUT_SAMPLES`].
 pub fn resample(x: &[f32], from: u32, to: u32) -> Result<Vec<f32>> {
     if from == to && from != 0 {
         return Ok(x.to_vec());
     }
-    Ok(Resampler::new(from, to)?.process(x))
+    let r = Resampler::new(from, to)?;
+    let out_len = r.output_len(x.len());
+    if out_len > MAX_OUTPUT_SAMPLES {
+        return Err(Error::AudioContent(format!(
+            "audio too long: {} samples at {from} Hz resample to {out_len} samples at {to} Hz (limit {MAX_OUTPUT_SAMPLES})",
+            x.len()
+        )));
+    }
+    Ok(r.process(x))
 }
 
 #[cfg(test)]

@@ -8,7 +8,8 @@
 //! Rejected with a one-line error naming the file: not a RIFF/WAVE file, truncated header or
 //! data ("header says N samples, file holds M" — partial data is never used silently),
 //! unsupported encodings (A-law, µ-law, ADPCM, 64-bit float, integer PCM wider than 32 bits),
-//! sample rate 0, no samples, and NaN/infinite float samples.
+//! sample rate 0, no samples, NaN/infinite float samples, and headers claiming more than
+//! [`MAX_WAV_SAMPLES`] samples (checked before any sample is decoded).
 
 use std::io::Read;
 use std::path::Path;
@@ -21,6 +22,47 @@ use crate::error::{Error, Result};
 /// Largest up-front reservation (in samples) made from the header's claimed length, so that
 /// a lying header cannot make us allocate gigabytes before the data is actually read.
 const MAX_RESERVE: usize = 1 << 22;
+
+/// Most samples (all channels together) a WAV file may hold: 2^28, 1 GiB as f32 (about 4.7 h of
+/// 16 kHz mono, 46 min of 48 kHz stereo). Longer files are refused from the header alone,
+/// before anything is decoded.
+pub const MAX_WAV_SAMPLES: usize = 1 << 28;
+
+/// What a WAV header says, read without decoding any sample ([`read_wav_header`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WavHeader {
+    /// Sample rate in Hz (never 0).
+    pub sample_rate: u32,
+    /// Channel count.
+    pub channels: u16,
+    /// Samples per channel the header claims (the data may turn out to be shorter).
+    pub frames: u64,
+}
+
+/// Read only the header of a WAV file (errors as [`read_wav`]'s). Lets a caller refuse audio
+/// that is too long for its purpose before decoding it.
+pub fn read_wav_header(path: &Path) -> Result<WavHeader> {
+    let file = std::fs::File::open(path).map_err(|source| Error::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let reader = WavReader::new(std::io::BufReader::new(file)).map_err(|e| Error::Audio {
+        path: path.to_owned(),
+        msg: header_error(&e),
+    })?;
+    let spec = reader.spec();
+    if spec.sample_rate == 0 {
+        return Err(Error::Audio {
+            path: path.to_owned(),
+            msg: "sample rate is 0 Hz in the fmt chunk".into(),
+        });
+    }
+    Ok(WavHeader {
+        sample_rate: spec.sample_rate,
+        channels: spec.channels,
+        frames: u64::from(reader.duration()),
+    })
+}
 
 /// Decode a WAV file into mono `[-1, 1]` (see the module docs).
 pub fn read_wav(path: &Path, downmix: Downmix) -> Result<Waveform> {
@@ -50,6 +92,13 @@ pub fn read_wav_from<R: Read>(reader: R, name: &Path, downmix: Downmix) -> Resul
     let channels = usize::from(spec.channels);
     let bits = spec.bits_per_sample;
     let claimed = reader.len() as usize;
+    if claimed > MAX_WAV_SAMPLES {
+        return Err(err(format!(
+            "too long: header says {claimed} samples ({:.1} s of {channels}-channel audio at {} Hz); at most {MAX_WAV_SAMPLES} samples are read",
+            claimed as f64 / channels.max(1) as f64 / f64::from(spec.sample_rate),
+            spec.sample_rate
+        )));
+    }
     let samples = match spec.sample_format {
         SampleFormat::Float => {
             if bits != 32 {
@@ -343,7 +392,15 @@ mod tests {
         b[40..44].copy_from_slice(&0xFFFF_FFFEu32.to_le_bytes());
         let e = read_wav_bytes(&b[..n], Downmix::Average).unwrap_err().to_string();
         assert!(
-            e.contains("truncated: header says 2147483647 samples, file holds 8"),
+            e.contains("too long: header says 2147483647 samples") && e.contains("at most 268435456"),
+            "{e}"
+        );
+        // A claim under the cap but beyond the data is a truncation, found without a big allocation.
+        let mut b = base.clone();
+        b[40..44].copy_from_slice(&(2 * 100_000_000u32).to_le_bytes());
+        let e = read_wav_bytes(&b[..n], Downmix::Average).unwrap_err().to_string();
+        assert!(
+            e.contains("truncated: header says 100000000 samples, file holds 8"),
             "{e}"
         );
         // An absurd fmt chunk length.

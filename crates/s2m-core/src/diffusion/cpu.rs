@@ -105,6 +105,17 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                     &mut next[b * per..(b + 1) * per],
                 );
             }
+            // Stop at the first step that overflows, saying where (the next denoiser call would
+            // otherwise report its own input as the culprit).
+            if let Some(i) = next.iter().position(|v| !v.is_finite()) {
+                return Err(Error::NonFinite(format!(
+                    "sampling overflowed at step t = {t} (guidance {}): value {} of sample {} is {}; the model's outputs or the guidance scale exceed f32",
+                    req.guidance,
+                    i % per,
+                    i / per,
+                    next[i]
+                )));
+            }
             std::mem::swap(&mut x, &mut next);
         }
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
