@@ -34,6 +34,10 @@ step "clippy"
 cargo clippy --workspace --all-targets -- -D warnings
 
 step "rust tests (GPU tests on lavapipe, required)"
+# Headless: Mesa's device-select layer prints "XDG_RUNTIME_DIR is invalid" for every Vulkan
+# instance the test processes create; the layer only reorders adapters, which wgpu does itself.
+# (The s2m binary does the same on its own; its tests check that with this variable removed.)
+if [ -z "${XDG_RUNTIME_DIR:-}" ] && [ -z "${WAYLAND_DISPLAY:-}" ]; then export NODEVICE_SELECT=1; fi
 S2M_REQUIRE_GPU=1 cargo test --workspace
 
 step "benches compile"

@@ -10,6 +10,9 @@ use s2m::core::testing::{Tolerance, assert_close, assert_rel_l2, fixtures_dir};
 fn s2m(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_s2m"))
         .args(args)
+        // The test script sets this for the in-process GPU tests; the binary must stay silent
+        // on headless machines on its own (see `quiet_headless_vulkan`), so it does not inherit it.
+        .env_remove("NODEVICE_SELECT")
         .output()
         .expect("spawn s2m")
 }
