@@ -8,11 +8,12 @@ from conftest import FIXTURES
 
 
 # Regenerated vs committed fixtures, when the bytes differ (another CPU): rel L2 per float tensor.
-# PyTorch's float32 kernels (Sleef vectorised log/exp, MKL GEMM, oneDNN convolutions) round
-# differently per CPU vector ISA, and torchaudio builds its mel banks with a float32 log even on
-# the float64 fbank path. Measured between the machine that wrote the committed files
-# and an AVX-512 machine: rel L2 <= 1.2e-6 per tensor (max abs 7.7e-5 on log-mels of magnitude
-# ~20); schedule and model files stay byte-identical. 1e-5 is SPEC §9's denoiser bar.
+# PyTorch's float32 kernels (MKL's vectorised log, MKL GEMM, oneDNN convolutions) round
+# differently per CPU code path, and torchaudio builds its mel banks with a float32 log even on
+# the float64 fbank path. The committed files come from an AVX-512 Xeon; measured against a set
+# written on an AVX2 machine: rel L2 <= 1.2e-6 per tensor (max abs 7.7e-5 on log-mels of
+# magnitude ~20, from 21 one-ulp differences in the mel matrix); schedule and model files stay
+# byte-identical. 1e-5 is SPEC §9's denoiser bar.
 REL_L2_BAR = 1e-5
 # Ill-conditioned by construction, compared with a looser bar: the chirp's float32 fbank takes
 # logs of mel energies ~1e-12 of the peak, where float32 rounding moves single cells by up to
@@ -95,9 +96,13 @@ def test_documented_keys_present():
     fb = keys("fbank.safetensors")
     for case in ("chirp", "noise_burst", "silence", "clipping", "odd_length"):
         assert {f"{case}.wave", f"{case}.fbank_f64", f"{case}.fbank_f32"} <= fb
-    assert {"short.wave", "gcmvn.input", "gcmvn.output"} <= fb
+    assert {"short.wave", "gcmvn.input", "gcmvn.output", "mel_banks"} <= fb
     rs = keys("resample.safetensors")
-    assert all(f"sr{r}.{s}" in rs for r in (8000, 22050, 44100, 48000) for s in ("input", "output"))
+    assert all(
+        f"sr{r}.{s}" in rs
+        for r in (8000, 22050, 44100, 48000)
+        for s in ("input", "output", "kernel", "kernel_rows", "width")
+    )
     sc = keys("schedule.safetensors")
     assert len(sc) == 50 and all(re.match(r"^(t1000|ddim10|ddim50|sec25|sec10_15)\.", k) for k in sc)
     sa = keys("samples.safetensors")
@@ -115,7 +120,8 @@ def test_ecapa_float64_reruns():
             a, b = ec[f"{clip}.{k}"], ec[f"{clip}_f64.{k}"]
             assert b.dtype.is_floating_point and b.element_size() == 8, f"{clip}_f64.{k} not float64"
             assert a.shape == b.shape
-            # float32 PyTorch vs its float64 rerun: 1.9e-5 at worst (f40 frame 21)
+            # float32 PyTorch vs its float64 rerun: 4.6e-6 at worst here (f40 mfa); 1.9e-5 on an
+            # earlier set written on an AVX2 machine (f40 frame 21)
             assert (a.double() - b).abs().max() < 5e-5, f"{clip}.{k}"
 
 

@@ -5,7 +5,7 @@ use std::process::{Command, Output};
 
 use ndarray::{Array1, Array3, ArrayD};
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
-use s2m::core::testing::{Tolerance, assert_close, assert_rel_l2, fixtures_dir};
+use s2m::core::testing::{Tolerance, assert_close, assert_rel_l2, diff, fixtures_dir};
 
 fn s2m(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_s2m"))
@@ -137,23 +137,96 @@ fn generate_writes_frames_by_129_and_is_seed_deterministic() {
     );
 }
 
-#[test]
-fn generate_with_injected_noise_and_prosody_reproduces_pytorch() {
-    let dir = tempfile::tempdir().unwrap();
+/// The fixture's `cli.wave` (16 kHz) as a 32-bit float WAV at `path`: the samples stay exact.
+fn write_cli_wave(path: &Path) {
     let (_, wave) = fixture_tensor("samples.safetensors", "cli.wave");
-    let wav = dir.path().join("cli.wav");
-    // 32-bit float WAV keeps the fixture audio exact (only its length matters here).
     let spec = hound::WavSpec {
         channels: 1,
         sample_rate: 16000,
         bits_per_sample: 32,
         sample_format: hound::SampleFormat::Float,
     };
-    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
+    let mut w = hound::WavWriter::create(path, spec).unwrap();
     for &s in &wave {
         w.write_sample(s).unwrap();
     }
     w.finalize().unwrap();
+}
+
+/// Audio file → fbank → encoder → seeded guided sampling, all through the binary, against the
+/// PyTorch reference run on the same audio with the same seed (`cli.*` in samples.safetensors).
+#[test]
+fn seeded_generate_from_audio_reproduces_pytorch_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("cli.wav");
+    write_cli_wave(&wav);
+
+    let feats = dir.path().join("feats.npy");
+    assert_ok(&s2m(&["fbank", p(&wav), "-o", p(&feats)]));
+    let (fshape, want) = fixture_tensor("samples.safetensors", "cli.fbank");
+    let got = read_npy(&feats);
+    assert_eq!(got.shape(), &fshape[..]);
+    // max abs <= 2e-2 nats and mean abs <= 5e-5 (SPEC §9, vs torchaudio's float32 path)
+    assert_close(
+        "cli.fbank",
+        got.as_slice().unwrap(),
+        &want,
+        &fshape,
+        Tolerance::abs(2e-2),
+    );
+    let d = diff(got.as_slice().unwrap(), &want);
+    assert!(d.mean_abs <= 5e-5, "cli.fbank mean abs {:.3e} > 5e-5", d.mean_abs);
+
+    let emb = dir.path().join("e.npy");
+    assert_ok(&s2m(&["prosody", p(&wav), "--model", p(&model()), "-o", p(&emb)]));
+    let (eshape, want) = fixture_tensor("samples.safetensors", "cli.embedding");
+    let got = read_npy(&emb);
+    eprintln!(
+        "cli.fbank: max abs {:.2e}, mean abs {:.2e}; cli.embedding: max abs {:.2e}",
+        d.max_abs,
+        d.mean_abs,
+        diff(got.as_slice().unwrap(), &want).max_abs
+    );
+    // max abs <= 1e-5 (SPEC §9 ECAPA bar)
+    assert_close(
+        "cli.embedding",
+        got.as_slice().unwrap(),
+        &want,
+        &eshape,
+        Tolerance::abs(1e-5),
+    );
+
+    // cli.seed = 42; DDIM-50 η0 and DDPM-1000, CFG 2.5, the portable generator's noise
+    for (run, opts) in [
+        ("ddim50_eta0", &[("--sampler", "ddim"), ("--steps", "50")][..]),
+        ("ddpm1000", &[("--sampler", "ddpm")][..]),
+    ] {
+        let out = dir.path().join(format!("{run}.npy"));
+        let mut all = vec![("--seed", "42"), ("--device", "cpu")];
+        all.extend_from_slice(opts);
+        assert_ok(&generate(&wav, &model(), &out, &all));
+        let (mshape, want) = fixture_tensor("samples.safetensors", &format!("cli.{run}.motion"));
+        let got = read_npy(&out);
+        assert_eq!(got.shape(), &mshape[..]);
+        let d = diff(got.as_slice().unwrap(), &want);
+        eprintln!("cli.{run}.motion: rel L2 {:.2e}, max abs {:.2e}", d.rel_l2, d.max_abs);
+        // rel L2 <= 1e-4 (SPEC §9 full-sample bar; the encoder's ~1e-7 difference flows through)
+        assert_rel_l2(
+            &format!("cli.{run}.motion"),
+            got.as_slice().unwrap(),
+            &want,
+            &mshape,
+            1e-4,
+        );
+    }
+}
+
+#[test]
+fn generate_with_injected_noise_and_prosody_reproduces_pytorch() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("cli.wav");
+    // Only the audio's length matters here (the prosody vector is injected).
+    write_cli_wave(&wav);
     let (nshape, noise) = fixture_tensor("samples.safetensors", "ddim10_injected.noise");
     let (_, prosody) = fixture_tensor("samples.safetensors", "ddim10_injected.prosody");
     let (mshape, expected) = fixture_tensor("samples.safetensors", "ddim10_injected.motion");

@@ -6,6 +6,7 @@ I/O is gone in 2.9+. Resampling and the fbank are torchaudio's, which are the re
 
 from __future__ import annotations
 
+import math
 import wave
 from pathlib import Path
 
@@ -69,6 +70,24 @@ def resample(wav: torch.Tensor, sr: int, target: int = SAMPLE_RATE) -> torch.Ten
     if sr == target:
         return wav
     return taF.resample(wav, sr, target)
+
+
+def resample_kernel(sr: int, target: int = SAMPLE_RATE) -> tuple[torch.Tensor, int]:
+    """The float32 polyphase kernel `resample` applies, [n, 2·width + o] for the reduced ratio
+    o:n, and its width (torchaudio's own `_get_sinc_resample_kernel`, with resample's defaults)."""
+    from torchaudio.functional.functional import _get_sinc_resample_kernel
+
+    g = math.gcd(sr, target)
+    kernel, width = _get_sinc_resample_kernel(sr, target, g, dtype=torch.float32)
+    return kernel[:, 0, :], int(width)
+
+
+def mel_banks() -> torch.Tensor:
+    """torchaudio's float32 mel filter matrix [80, 256] for `fbank`'s options (20 Hz to Nyquist,
+    512-point FFT at 16 kHz, no VTLN). Built with a float32 `torch.log`, so it depends on how
+    the CPU's vectorised log rounds (see tests/fixtures/README.md)."""
+    bins, _ = kaldi.get_mel_banks(80, 512, float(SAMPLE_RATE), 20.0, 0.0, 100.0, -500.0, 1.0)
+    return bins
 
 
 def num_frames(n: int) -> int:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,14 @@ def make_resample() -> dict[str, Tensor]:
         xt = torch.from_numpy(x)
         out[f"sr{sr}.input"] = xt
         out[f"sr{sr}.output"] = audio.resample(xt, sr, 16000)
+        # The key intermediate: torchaudio's dense polyphase kernel [n, 2·width + o] (reduced
+        # ratio o:n). Whole kernels reach 590 KB (22.05 kHz: 320 × 459), so four phase rows.
+        kernel, width = audio.resample_kernel(sr, 16000)
+        n_out = kernel.shape[0]
+        rows = sorted({r for r in (0, 1, n_out // 2, n_out - 1) if r < n_out})
+        out[f"sr{sr}.kernel_rows"] = torch.tensor(rows, dtype=torch.int64)
+        out[f"sr{sr}.kernel"] = kernel[rows]
+        out[f"sr{sr}.width"] = torch.tensor([width], dtype=torch.int64)
     return out
 
 
@@ -110,6 +119,8 @@ def make_fbank(model: S2MModel) -> dict[str, Tensor]:
         out[f"{name}.fbank_f64"] = audio.fbank(w.double())  # torchaudio's float64 path
         out[f"{name}.fbank_f32"] = audio.fbank(w)
     out["short.wave"] = torch.from_numpy(cases["short"])
+    # The key intermediate: torchaudio's float32 mel filter matrix [80, 256].
+    out["mel_banks"] = audio.mel_banks()
     g_in = out["odd_length.fbank_f32"]
     out["gcmvn.input"] = g_in
     out["gcmvn.output"] = audio.gcmvn(g_in, model.gcmvn_mean, model.gcmvn_std)

@@ -48,46 +48,18 @@ pub const fn num_frames(n: usize) -> usize {
     }
 }
 
-/// FFT bins whose float32 `ln(1 + 31.25 i / 700)` in torchaudio's mel matrix is one ulp away
-/// from the correctly rounded value: `(i, ulps)`, torchaudio's bits = correctly rounded bits + ulps.
+/// `ln(1 + f_i / 700)` in float32 for FFT bin i (f_i = 31.25 i Hz), correctly rounded.
 ///
-/// torchaudio builds the matrix with `torch.log` on float32, which on x86-64 Linux builds of
-/// PyTorch calls MKL's `vsLn` (ATen `vml.h`, `IMPLEMENT_VML_MKL(log, Ln)`), not a correctly
-/// rounded log. With the correctly rounded log alone, these 21 of the 256 values differ, the
-/// filter weights move by up to 1.7e-4 (relative; the lowest filters hold one or two FFT bins),
-/// and a chirp's float64 fbank moves by 1.0e-4 nats — ten times the SPEC §9 bar of 1e-5.
-/// Measured with torch 2.11.0 (MKL 2024.2, AVX2): `torch.log(x).view(int32) - f32(ln(f64(x)))
-/// .view(int32)` over the 256 inputs; identical for any tensor length or offset. A C-library
-/// `logf` (as kaldi-native-fbank would use; glibc's differs from the correctly rounded value on
-/// 1 of these 256 inputs) gives yet another matrix — one source of the knf/torchaudio spread
-/// that SPEC §1 reports. On other PyTorch builds (no MKL, or Apple) `torch.log` is SLEEF's, and
-/// these corrections would differ; SPEC §9's 1e-5 bar is against this build.
-pub const TORCHAUDIO_MEL_LOG_ULPS: [(usize, i32); 21] = [
-    (8, 1),
-    (13, 1),
-    (31, -1),
-    (38, -1),
-    (56, 1),
-    (57, -1),
-    (91, 1),
-    (93, 1),
-    (98, 1),
-    (100, -1),
-    (116, 1),
-    (148, -1),
-    (216, 1),
-    (218, 1),
-    (221, 1),
-    (225, 1),
-    (236, 1),
-    (240, 1),
-    (243, -1),
-    (245, 1),
-    (252, 1),
-];
-
-/// `ln(1 + f_i / 700)` in float32 for FFT bin i (f_i = 31.25 i Hz) as torchaudio computes it:
-/// the correctly rounded value adjusted by [`TORCHAUDIO_MEL_LOG_ULPS`].
+/// torchaudio builds its mel matrix with `torch.log` on float32, which on x86-64 Linux builds
+/// of PyTorch is MKL's `vsLn` (ATen `vml.h`), and how that rounds depends on the CPU's code
+/// path. Measured with torch 2.11.0 on the 256 inputs: on an AVX-512 Xeon every value is the
+/// correctly rounded one (this function; the committed fixtures come from such a machine, and
+/// `mel_banks` matches their `mel_banks` exactly); on the AVX2 machine that wrote an earlier set
+/// of fixtures, 21 of the 256 were one ulp off, which moved the lowest filters' weights by up to
+/// 1.7e-4 (relative) and torchaudio's own float64 fbank by up to 7.5e-5 nats — more than SPEC
+/// §9's 1e-5 bar, from the reference alone. The correctly rounded log is the one
+/// definition that does not depend on a CPU; SPEC §9's fbank bar holds against torchaudio on
+/// CPUs whose `vsLn` is correctly rounded on these inputs.
 fn fft_bin_log_terms() -> [f32; N_FFT / 2] {
     let bin_width = (16000.0 / N_FFT as f64) as f32;
     let mut out = [0f32; N_FFT / 2];
@@ -95,18 +67,14 @@ fn fft_bin_log_terms() -> [f32; N_FFT / 2] {
         let x = 1.0f32 + (bin_width * i as f32) / 700.0f32;
         *v = (f64::from(x)).ln() as f32;
     }
-    for &(i, ulps) in &TORCHAUDIO_MEL_LOG_ULPS {
-        // All values are positive (i >= 8), so adding to the bits moves by whole ulps.
-        out[i] = f32::from_bits(out[i].to_bits().wrapping_add_signed(ulps));
-    }
     out
 }
 
 /// The 80 × 256 mel filter matrix in float32, built exactly as torchaudio's `get_mel_banks`
 /// (20–8000 Hz, 512-point FFT at 16 kHz, no VTLN): `mel(f) = 1127 ln(1 + f/700)`; filter edges
 /// `mel_lo + (b, b+1, b+2)·Δ` with `mel_lo`, `Δ = (mel_hi - mel_lo)/81` computed in f64 and
-/// then each edge in f32; bin `i` at `31.25 i` Hz, its mel `1127·ln(1 + f/700)` in f32 with
-/// torchaudio's float32 log (see [`TORCHAUDIO_MEL_LOG_ULPS`]); weight `max(0, min(up, down))`
+/// then each edge in f32; bin `i` at `31.25 i` Hz, its mel `1127·ln(1 + f/700)` in f32 with a
+/// correctly rounded float32 log (see `fft_bin_log_terms` on why); weight `max(0, min(up, down))`
 /// with the rising and falling slopes in f32. Row-major `[80][256]`.
 pub fn mel_banks() -> Vec<[f32; N_FFT / 2]> {
     let mel = |f: f64| 1127.0 * (1.0 + f / 700.0).ln();
@@ -257,17 +225,19 @@ mod tests {
     }
 
     #[test]
-    fn log_corrections_are_single_ulps() {
+    fn log_terms_are_correctly_rounded() {
         let l = fft_bin_log_terms();
         for (i, &v) in l.iter().enumerate() {
             let x = 1.0f32 + (31.25f32 * i as f32) / 700.0f32;
-            let cr = (x as f64).ln() as f32;
-            let ulps = v.to_bits() as i64 - cr.to_bits() as i64;
-            let want = TORCHAUDIO_MEL_LOG_ULPS
-                .iter()
-                .find(|c| c.0 == i)
-                .map_or(0, |c| c.1 as i64);
-            assert_eq!(ulps, want, "bin {i}");
+            // the f32 nearest to ln(x): no other f32 is closer to the f64 value
+            let exact = f64::from(x).ln();
+            let up = f32::from_bits(v.to_bits() + 1);
+            let err = (f64::from(v) - exact).abs();
+            assert!(err <= (f64::from(up) - exact).abs(), "bin {i}");
+            if v > 0.0 {
+                let down = f32::from_bits(v.to_bits() - 1);
+                assert!(err <= (f64::from(down) - exact).abs(), "bin {i}");
+            }
         }
         assert_eq!(l[0], 0.0);
     }

@@ -29,8 +29,8 @@ use ndarray::{Array1, Array2};
 use crate::error::{Error, Result};
 
 pub use fbank::{
-    FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS, PREEMPHASIS,
-    TORCHAUDIO_MEL_LOG_ULPS, mel_banks, num_frames,
+    FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS, PREEMPHASIS, mel_banks,
+    num_frames,
 };
 pub use resample::{LOWPASS_FILTER_WIDTH, MAX_KERNEL_COEFFS, MAX_OUTPUT_SAMPLES, ROLLOFF, Resampler, resample};
 pub use wav::{MAX_WAV_SAMPLES, WavHeader, read_wav, read_wav_bytes, read_wav_from, read_wav_header};

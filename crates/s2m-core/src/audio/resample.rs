@@ -163,6 +163,23 @@ impl Resampler {
         self.coeffs.len()
     }
 
+    /// torchaudio's kernel half-width (`width`; 0 when the rates are equal).
+    pub fn width(&self) -> usize {
+        self.width as usize
+    }
+
+    /// Output phase `j` (0 ≤ j < n of the reduced ratio o:n) as torchaudio's dense kernel row,
+    /// `2·width + o` taps: the stored (non-clamped) taps in place, zeros elsewhere (torchaudio's
+    /// clamped taps are ~1e-22 there). `None` for an unknown phase or equal rates.
+    pub fn dense_phase(&self, j: usize) -> Option<Vec<f32>> {
+        let ph = self.phases.get(j)?;
+        let mut row = vec![0f32; 2 * self.width as usize + self.o as usize];
+        let first = usize::try_from(ph.first).ok()?;
+        row.get_mut(first..first + ph.len)?
+            .copy_from_slice(&self.coeffs[ph.offset..ph.offset + ph.len]);
+        Some(row)
+    }
+
     /// Resample `x` (a copy when the rates are equal).
     pub fn process(&self, x: &[f32]) -> Vec<f32> {
         if self.o == self.n {

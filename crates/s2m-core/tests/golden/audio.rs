@@ -110,6 +110,51 @@ fn resample_matches_torchaudio() {
 }
 
 #[test]
+fn resample_kernel_matches_torchaudio() {
+    let fx = Fixture::open("resample.safetensors");
+    for sr in RESAMPLE_RATES {
+        let r = audio::Resampler::new(sr, 16000).expect("resampler");
+        let (width, _) = fx.get(&format!("sr{sr}.width"));
+        assert_eq!(r.width() as f64, width[0], "sr{sr}: kernel width");
+        let (rows, _) = fx.get(&format!("sr{sr}.kernel_rows"));
+        let (want, shape) = fx.f32(&format!("sr{sr}.kernel"));
+        let taps = shape[1];
+        for (i, &j) in rows.iter().enumerate() {
+            let got = r.dense_phase(j as usize).expect("phase");
+            assert_eq!(got.len(), taps, "sr{sr} phase {j}: taps");
+            let want_row = &want[i * taps..(i + 1) * taps];
+            let d = diff(&got, want_row);
+            eprintln!("resample kernel sr{sr} phase {j}: max abs {:.3e}", d.max_abs);
+            // max abs <= 1e-7 (two f32 ulps of the largest taps, ~0.6): the same f32 operations
+            // in the same order, but torch's vectorised sin/cos and libm's round differently on
+            // a few taps (measured ≤ 6.0e-8, a 1-ulp sin difference amplified near multiples of
+            // π); torchaudio's clamped taps are ~1e-22 there and 0 here. The output bar (2e-6)
+            // is what these feed.
+            assert_close(
+                &format!("sr{sr}.kernel[{j}]"),
+                &got,
+                want_row,
+                &[taps],
+                Tolerance::abs(1e-7),
+            );
+        }
+    }
+}
+
+#[test]
+fn mel_banks_match_torchaudio() {
+    let fx = Fixture::open("fbank.safetensors");
+    let (want, shape) = fx.f32("mel_banks");
+    assert_eq!(shape, [80, 256]);
+    let got: Vec<f32> = audio::mel_banks().into_iter().flatten().collect();
+    let d = diff(&got, &want);
+    eprintln!("mel banks vs torchaudio: max abs {:.3e}", d.max_abs);
+    // bit-exact (max abs 0): the same f32 operations in the same order, with a correctly
+    // rounded log (see `fft_bin_log_terms`; the fixtures come from a CPU whose torch.log is)
+    assert_close("mel_banks", &got, &want, &shape, Tolerance::abs(0.0));
+}
+
+#[test]
 fn fbank_matches_torchaudio_float64() {
     let fx = Fixture::open("fbank.safetensors");
     let mut fb = Fbank::new();

@@ -37,14 +37,6 @@ fn check_f64(name: &str, actual: &[f32], fx: &WeightsFile, key: &str) {
     assert_close(name, actual, &exp, expected.shape(), TOL);
 }
 
-/// The intermediates of clip `f40` whose float32 PyTorch values are themselves up to 1.9e-5 from
-/// a float64 run of the same module (frame 21 is ill-conditioned: a LayerNorm over a near-constant
-/// frame), so they cannot serve as a 1e-5 oracle. Measured (float64 reference, same weights and
-/// input): torch f32 off by 1.69e-5 / 1.86e-5 / 1.14e-5; ours off by 1.65e-6 / 1.54e-6 / 1.68e-6.
-/// So these are checked against the float64 rerun `f40_f64.{k}` only; every other intermediate
-/// is checked against both.
-const ILL_CONDITIONED: &[&str] = &["f40.blocks.2", "f40.blocks.3", "f40.mfa"];
-
 fn trace_value<'a>(tr: &'a s2m_core::ecapa_tdnn::EcapaTrace, k: &str) -> &'a [f32] {
     let a = match k {
         "mfa" => tr.mfa.as_slice(),
@@ -86,10 +78,12 @@ fn ecapa_intermediates_match_pytorch() {
         for k in KEYS {
             let key = format!("{clip}.{k}");
             let f64_key = format!("{clip}_f64.{k}");
+            // Both references: torch's float32 values and its float64 rerun. (On these fixtures
+            // the float32 reference is within 4.6e-6 of the float64 one everywhere; on an
+            // earlier set, written on an AVX2 machine, f40's blocks.2/3 and mfa at frame 21 — a
+            // LayerNorm over a near-constant frame — were 1.1–1.9e-5 off, so only the float64
+            // rerun could serve as the oracle there. Keep the rerun for that reason.)
             check_f64(&key, trace_value(&tr, k), &fx, &f64_key);
-            if ILL_CONDITIONED.contains(&key.as_str()) {
-                continue;
-            }
             check(&key, trace_value(&tr, k), &fx, &key);
         }
         let plain = enc.forward(input.view()).expect("forward");
