@@ -10,8 +10,13 @@ need=()
 for p in mesa-vulkan-drivers libvulkan1 python3-venv; do
   dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
 done
+command -v cc >/dev/null 2>&1 || need+=(build-essential) # the linker rustc calls
 if [ ${#need[@]} -gt 0 ]; then
-  sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
+  sudo=""
+  if [ "$(id -u)" != 0 ]; then
+    command -v sudo >/dev/null 2>&1 || { echo "need root or sudo to install: ${need[*]}" >&2; exit 1; }
+    sudo="sudo"
+  fi
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${need[@]}"
 fi
@@ -21,6 +26,13 @@ step "python venv (.venv) with the pinned reference stack"
 .venv/bin/pip install -q -e 'weights-export[test]'
 
 step "rust components"
+if ! command -v cargo >/dev/null 2>&1; then
+  [ -x "$HOME/.cargo/bin/cargo" ] && export PATH="$HOME/.cargo/bin:$PATH"
+fi
+command -v cargo >/dev/null 2>&1 || {
+  echo "cargo not found: install rustup (https://rustup.rs); rust-toolchain.toml pins 1.95.0" >&2
+  exit 1
+}
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 cargo --version
 

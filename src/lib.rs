@@ -93,7 +93,7 @@ impl Generator {
             Device::Auto => match GpuContext::new(AdapterPolicy::HardwareOnly) {
                 Ok(ctx) => on_gpu(ctx, model),
                 Err(e) => {
-                    log::info!("device auto: using the CPU ({e})");
+                    log::info!("device auto: no hardware GPU, sampling on the CPU ({e})");
                     Ok(on_cpu(model))
                 }
             },

@@ -27,9 +27,10 @@ def test_wav_roundtrip_and_stereo(tmp_path):
         w.setframerate(8000)
         w.writeframes(pcm.tobytes())
     m, _ = audio.read_wav(q)
-    np.testing.assert_allclose(m, (1000 - 3000) / 2 / 32768.0)
+    # exact: the average of two int16 values / 32768 is representable in float32 (rtol=atol=0)
+    np.testing.assert_allclose(m, (1000 - 3000) / 2 / 32768.0, rtol=0, atol=0)
     c0, _ = audio.read_wav(q, channel=0)
-    np.testing.assert_allclose(c0, 1000 / 32768.0)
+    np.testing.assert_allclose(c0, 1000 / 32768.0, rtol=0, atol=0)
     with pytest.raises(ValueError, match="channel"):
         audio.read_wav(q, channel=2)
     bad = tmp_path / "bad.wav"

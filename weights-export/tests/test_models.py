@@ -27,7 +27,8 @@ def test_ecapa_capture_and_unit_norm():
         e = m.prosody_encoder(torch.randn(1, 9, 80), capture=cap)
     assert set(cap) == {"blocks.0", "blocks.1", "blocks.2", "blocks.3", "mfa", "asp", "asp_norm", "fc"}
     assert cap["mfa"].shape == (1, 48, 9) and cap["asp"].shape == (1, 96) and e.shape == (1, 16)
-    torch.testing.assert_close(e, cap["fc"] / cap["fc"].norm(dim=-1, keepdim=True))
+    # the embedding is fc / ||fc||: max abs <= 1e-6 (float32 rounding of the division)
+    torch.testing.assert_close(e, cap["fc"] / cap["fc"].norm(dim=-1, keepdim=True), rtol=0, atol=1e-6)
     with torch.no_grad():  # F = 1 works
         assert m.prosody_encoder(torch.randn(1, 1, 80)).shape == (1, 16)
 
@@ -75,7 +76,8 @@ def test_uncond_mask_and_cfg():
         assert torch.equal(guided(den, x, t, p, 1.0), c)
     torch.testing.assert_close(both[0], c[0], rtol=0, atol=1e-6)
     torch.testing.assert_close(both[1], n[1], rtol=0, atol=1e-6)
-    torch.testing.assert_close(g, n + 2.5 * (c - n))
+    # CFG in MDM's algebraic form: max abs <= 1e-5 (batched vs separate forwards, see above)
+    torch.testing.assert_close(g, n + 2.5 * (c - n), rtol=0, atol=1e-5)
 
 
 def test_random_layers_differ():

@@ -36,24 +36,32 @@ enum Command {
     Generate(GenerateArgs),
     /// Write the raw Kaldi log-mel fbank [frames, 80] (16 kHz, before gcmvn).
     Fbank {
+        /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
         audio: PathBuf,
+        /// Output .npy: [frames, 80] float32.
         #[arg(short, long)]
         output: PathBuf,
+        /// How channels become mono.
         #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
         downmix: DownmixArg,
     },
     /// Write the prosody vector (length E) the encoder computes for a WAV file.
     Prosody {
+        /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
         audio: PathBuf,
+        /// Model file (.safetensors written by weights-export).
         #[arg(long)]
         model: PathBuf,
+        /// Output .npy: [E] float32.
         #[arg(short, long)]
         output: PathBuf,
+        /// How channels become mono.
         #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
         downmix: DownmixArg,
     },
     /// Print a model file's config, parameter count, provenance and licence.
     Info {
+        /// Model file (.safetensors written by weights-export).
         model: PathBuf,
         /// Print the full config as JSON.
         #[arg(long)]
@@ -98,6 +106,7 @@ struct GenerateArgs {
     /// gpu: any adapter, a software one (lavapipe) included.
     #[arg(long, value_enum, default_value_t = DeviceArg::Auto)]
     device: DeviceArg,
+    /// How channels become mono.
     #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
     downmix: DownmixArg,
 }

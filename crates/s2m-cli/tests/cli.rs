@@ -310,13 +310,16 @@ fn bad_inputs_fail_cleanly_without_output() {
     let out = dir.path().join("out.npy");
     // the options of a short CPU run
     const QUICK: &[(&str, &str)] = &[("--device", "cpu"), ("--steps", "2"), ("--sampler", "ddim")];
-    for (wav, needle) in [
-        (&truncated, "truncated.wav"),
-        (&not_audio, "notes.wav"),
-        (&empty, "empty.wav"),
+    // (file, the file named, the problem named)
+    for (wav, name, problem) in [
+        (&truncated, "truncated.wav", "truncated: header says"),
+        (&not_audio, "notes.wav", "not a valid WAV file"),
+        (&empty, "empty.wav", "no samples"),
     ] {
         let r = generate(wav, &model(), &out, QUICK);
-        assert_clean_failure(&r, needle, &out);
+        assert_clean_failure(&r, name, &out);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert!(stderr.contains(problem), "error should say {problem:?}: {stderr}");
     }
 
     // A weights file missing one tensor: rewrite the fixture model without `denoiser.embed_prosody.bias`.

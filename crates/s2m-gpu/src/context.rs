@@ -97,7 +97,7 @@ pub fn select_adapter(
         .max_by_key(|&&i| (type_rank(infos[i].device_type), std::cmp::Reverse(i)))
     else {
         return Err(Error::NoAdapter(format!(
-            "only software adapters found ([{}]) and the policy is HardwareOnly; use AdapterPolicy::AllowSoftware to run on them (slow)",
+            "only software adapters found ([{}]) and the policy is HardwareOnly; they are used only when asked for (AdapterPolicy::AllowSoftware, `s2m --device gpu`), and are slower than the CPU path",
             all.join(", ")
         )));
     };

@@ -1,7 +1,7 @@
 //! [`GpuSampler`]: the guided sampling loop on the device.
 //!
 //! Per call: upload the prosody rows `[e_0 … e_{B-1}, 0 … 0]` and x_T once; per kept step j
-//! (noisiest first) write three things with `queue.write_buffer` — nothing else crosses the
+//! (noisiest first) write two things with `queue.write_buffer` — nothing else crosses the
 //! bus — the step's f32 scalars ([`s2m_core::diffusion::step::coefs`], the same values the CPU
 //! uses), and the step's noise z generated on the host by the portable generator into a
 //! reused Vec (so the same seed gives the same motion on CPU and GPU); then ONE submit

@@ -118,7 +118,8 @@ fn gpu(test: &str) -> Option<(MutexGuard<'static, ()>, Arc<GpuContext>)> {
 const OP_BAR: f64 = 1e-11;
 
 /// GPU-vs-CPU regression bar for whole guided samples (NMSE). SPEC §9's contract is 1e-6;
-/// lavapipe measures ≤ 2.2e-12 after 1000 DDPM steps (the loop compounds per-step rounding).
+/// lavapipe measures ≤ 2.2e-12 (DDIM-10 with CFG 2.5; DDPM-50 1.1e-12): the loop compounds the
+/// per-step rounding.
 const SAMPLE_BAR: f64 = 1e-10;
 
 /// [`assert_nmse`] that also prints the measured NMSE and max abs error (for the report).
@@ -506,6 +507,7 @@ fn sampling_loop_traffic_invariants() {
     let want = CpuSampler::new(&mdm).sample(&req).unwrap();
     let got = s.sample(&req).unwrap();
     assert!(s.last_stats().allocated, "{:?}", s.last_stats());
+    // NMSE ≤ SAMPLE_BAR (1e-10; measured 1.2e-12)
     nmse_arrays("guided after unguided", &got, &want, SAMPLE_BAR);
 }
 

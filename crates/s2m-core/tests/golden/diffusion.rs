@@ -170,8 +170,11 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
         "{run}: x0 rel L2 {:e}, max abs {:e} (flat {})",
         d.rel_l2, d.max_abs, d.worst_index
     );
-    // metric: rel L2 of the normalised sample vs PyTorch; bar 1e-4 (SPEC §9, measured 3.2e-6 there)
-    assert_rel_l2(&format!("{run}.x0"), &ours, &want_x0, &shape, 1e-4);
+    // metric: rel L2 of the normalised sample vs PyTorch. SPEC §9's bar is 1e-4 (measured 3.2e-6
+    // there, on a real model); on the tiny fixture model the runs agree to ≤ 9.8e-7, so this holds
+    // a 10× tighter regression bar: a wrong-but-close step formula (a variance or η term off by
+    // a few 1e-6) would pass 1e-4.
+    assert_rel_l2(&format!("{run}.x0"), &ours, &want_x0, &shape, SAMPLE_REL_L2);
 
     let mean = model.root().get1("motion_mean", dim).unwrap();
     let std = model.root().get1("motion_std", dim).unwrap();
@@ -181,9 +184,13 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
         .map(|(i, &v)| v * std[i % dim] + mean[i % dim])
         .collect();
     let (_, want_motion) = f32s(&f, &format!("{run}.motion"));
-    // metric: rel L2 of x0·std + mean vs PyTorch; bar 1e-4 (SPEC §9)
-    assert_rel_l2(&format!("{run}.motion"), &motion, &want_motion, &shape, 1e-4);
+    // metric: rel L2 of x0·std + mean vs PyTorch; the same regression bar (SPEC §9: 1e-4)
+    assert_rel_l2(&format!("{run}.motion"), &motion, &want_motion, &shape, SAMPLE_REL_L2);
 }
+
+/// Regression bar for whole samples vs PyTorch (rel L2): 1e-5, ten times the largest measured
+/// (9.8e-7, DDPM-50); SPEC §9's contract is 1e-4.
+const SAMPLE_REL_L2: f64 = 1e-5;
 
 #[test]
 fn sample_ddpm1000() {
