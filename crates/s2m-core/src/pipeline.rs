@@ -87,8 +87,17 @@ impl Model {
         samples_16k * self.config.motion.fps as usize / audio::SAMPLE_RATE as usize
     }
 
-    /// The prosody vector `[E]` of 16 kHz audio: fbank → gcmvn → ECAPA (L2-normalised).
+    /// The prosody vector `[E]` of 16 kHz audio: fbank → gcmvn → ECAPA (L2-normalised). Audio
+    /// longer than [`MAX_ENCODER_FRAMES`] fbank frames is an error (checked before any work).
     pub fn prosody(&self, samples_16k: &[f32]) -> Result<Array1<f32>> {
+        let frames = audio::num_frames(samples_16k.len());
+        if frames > MAX_ENCODER_FRAMES {
+            return Err(Error::AudioContent(format!(
+                "audio too long for the prosody encoder: {:.1} min ({frames} fbank frames); at most {MAX_ENCODER_FRAMES} ({} min)",
+                samples_16k.len() as f64 / f64::from(audio::SAMPLE_RATE) / 60.0,
+                MAX_ENCODER_FRAMES / 6000
+            )));
+        }
         let fbank = audio::fbank(samples_16k)?;
         let normed = audio::gcmvn(&fbank, &self.gcmvn_mean, &self.gcmvn_std);
         let e = self.prosody_encoder.forward(normed.view())?;
@@ -114,6 +123,12 @@ impl Model {
         SpacedSchedule::new(t, &spacing)
     }
 }
+
+/// Most fbank frames (100 a second) the prosody encoder reads in one call: 60 000, 10 minutes.
+/// The encoder holds several `[channels, frames]` activations at once (1536 channels for the
+/// paper size: 0.37 GB each at this limit), so hours of audio would need tens of GB; one
+/// prosody vector summarises far less than that.
+pub const MAX_ENCODER_FRAMES: usize = 60_000;
 
 /// DDIM step count when none is given.
 pub const DEFAULT_DDIM_STEPS: usize = 50;

@@ -177,3 +177,17 @@ fn ecapa_from_wave_matches_pytorch() {
         "frontend.embedding",
     );
 }
+
+/// Audio beyond the encoder's frame limit is refused before any fbank or encoder work.
+#[test]
+fn prosody_refuses_audio_beyond_the_encoder_limit() {
+    let model = s2m_core::pipeline::Model::load(fixtures_dir().join("model_tiny.safetensors")).expect("model");
+    let max = s2m_core::pipeline::MAX_ENCODER_FRAMES;
+    let n = 400 + 160 * max; // exactly max + 1 frames
+    let e = model.prosody(&vec![0.0; n]).expect_err("too long");
+    assert!(
+        matches!(e, s2m_core::Error::AudioContent(_)) && e.to_string().contains("60001 fbank frames"),
+        "{e}"
+    );
+    assert!(model.prosody(&vec![0.01; 16_000]).is_ok());
+}
