@@ -1,8 +1,11 @@
 // attention.wgsl — fused multi-head self-attention core (no mask), one query row per workgroup:
 // out[s, i, h] = softmax_j(q[s,i,h] · k[s,j,h] · scale) · v[s,j,h], scale = 1/sqrt(head_dim)
-// (nn.MultiheadAttention before out_proj). Softmax is computed online over key chunks of WG
-// keys (running max and sum, accumulator rescaled per chunk), so any sequence length works
-// without a scores buffer.
+// (nn.MultiheadAttention before out_proj). Two entry points, the same bindings and geometry:
+//   main_resident — len <= MAX_RESIDENT keys (the host's choice: `Kernel::attention`): the
+//     row's scores stay in workgroup memory; softmax as PyTorch computes it (max, exp, sum) with
+//     two tree reductions per row in all, whatever len is.
+//   main — any len: online softmax over key chunks of WG keys (running max and sum, accumulator
+//     rescaled per chunk), no scores buffer; two barriers-heavy reductions per chunk.
 //
 // Bindings (group 0):
 //   0  uniform        p   : AttentionParams { seqs, len, heads, head_dim, scale, _pad ×3 }
@@ -10,7 +13,7 @@
 //                           each split into `heads` contiguous head_dim-wide slices, d = heads·head_dim
 //   2  storage, rw    out : [seqs·len, d]
 // Overrides: WG (threads per workgroup, a power of two, default 64).
-// Limits: head_dim <= MAX_HEAD_DIM (256).
+// Limits: head_dim <= MAX_HEAD_DIM (256); main_resident: len <= MAX_RESIDENT (2048).
 // Dispatch: (len, heads, seqs) — workgroup (i, h, s) computes query row i of head h of sequence s.
 
 struct AttentionParams {
@@ -27,6 +30,7 @@ struct AttentionParams {
 override WG: u32 = 64u;
 const MAX_HEAD_DIM: u32 = 256u;
 const NEG_BIG: f32 = -3.0e38;
+const MAX_RESIDENT: u32 = 2048u;
 
 @group(0) @binding(0) var<uniform> p: AttentionParams;
 @group(0) @binding(1) var<storage, read> qkv: array<f32>;
@@ -36,6 +40,7 @@ var<workgroup> q_s: array<f32, MAX_HEAD_DIM>;
 var<workgroup> acc: array<f32, MAX_HEAD_DIM>;
 var<workgroup> p_s: array<f32, WG>;
 var<workgroup> red: array<f32, WG>;
+var<workgroup> scores: array<f32, MAX_RESIDENT>;
 
 @compute @workgroup_size(WG, 1, 1)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
@@ -113,5 +118,74 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
     let ooff = (seq0 + i) * d + hoff;
     for (var c = t; c < p.head_dim; c += WG) {
         out[ooff + c] = acc[c] / l;
+    }
+}
+
+@compute @workgroup_size(WG, 1, 1)
+fn main_resident(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = wid.x;
+    let h = wid.y;
+    let s = wid.z;
+    let t = lid.x;
+    let d = p.heads * p.head_dim;
+    let stride = 3u * d;
+    let hoff = h * p.head_dim;
+    let seq0 = s * p.len;
+
+    let qoff = (seq0 + i) * stride + hoff;
+    for (var c = t; c < p.head_dim; c += WG) {
+        q_s[c] = qkv[qoff + c];
+    }
+    workgroupBarrier();
+
+    // Scores of keys t, t + WG, … and this thread's running max.
+    var m_t = NEG_BIG;
+    for (var j = t; j < p.len; j += WG) {
+        let koff = (seq0 + j) * stride + d + hoff;
+        var dot = 0.0;
+        for (var c = 0u; c < p.head_dim; c++) {
+            dot += q_s[c] * qkv[koff + c];
+        }
+        let sc = dot * p.scale;
+        scores[j] = sc;
+        m_t = max(m_t, sc);
+    }
+    red[t] = m_t;
+    workgroupBarrier();
+    for (var w = WG / 2u; w > 0u; w = w / 2u) {
+        if (t < w) {
+            red[t] = max(red[t], red[t + w]);
+        }
+        workgroupBarrier();
+    }
+    let m = red[0];
+    workgroupBarrier(); // every thread has read red[0] before it is reused
+
+    // Weights exp(score - max) in place, and this thread's partial sum.
+    var l_t = 0.0;
+    for (var j = t; j < p.len; j += WG) {
+        let e = exp(scores[j] - m);
+        scores[j] = e;
+        l_t += e;
+    }
+    red[t] = l_t;
+    workgroupBarrier(); // also publishes the weights
+    for (var w = WG / 2u; w > 0u; w = w / 2u) {
+        if (t < w) {
+            red[t] = red[t] + red[t + w];
+        }
+        workgroupBarrier();
+    }
+    let l = red[0];
+
+    // out = Σ_j w_j · v_j / l, one thread per channel.
+    let voff = seq0 * stride + 2u * d + hoff;
+    let ooff = (seq0 + i) * d + hoff;
+    for (var c = t; c < p.head_dim; c += WG) {
+        var a = 0.0;
+        for (var j = 0u; j < p.len; j++) {
+            a += scores[j] * qkv[voff + j * stride + c];
+        }
+        out[ooff + c] = a / l;
     }
 }

@@ -381,7 +381,7 @@ fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result
         bl.push(
             "attention",
             aflops,
-            Kernel::Attention,
+            Kernel::attention(len),
             &ap,
             &[&b.qkv, &b.attn],
             [len as u32, heads as u32, shape.seqs as u32],

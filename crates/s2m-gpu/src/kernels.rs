@@ -21,6 +21,9 @@ pub const MATMUL_BM: u32 = MATMUL_WG_Y * MATMUL_REG;
 pub const MATMUL_BN: u32 = MATMUL_WG_X * MATMUL_REG;
 /// Attention threads per workgroup (keys per softmax chunk; a power of two).
 pub const ATTENTION_WG: u32 = 64;
+/// Longest sequence `attention.wgsl`'s `main_resident` keeps in workgroup memory (its
+/// `MAX_RESIDENT`); longer ones use the online-softmax entry point.
+pub const ATTENTION_MAX_RESIDENT: usize = 2048;
 /// Largest head width the attention kernel supports (its `MAX_HEAD_DIM`).
 pub const MAX_HEAD_DIM: usize = 256;
 /// LayerNorm threads per workgroup (a power of two).
@@ -173,7 +176,11 @@ pub enum Kernel {
         act: Act,
         x4: bool,
     },
-    Attention,
+    /// `attention.wgsl`: `resident` = `main_resident` (len ≤ [`ATTENTION_MAX_RESIDENT`]), else
+    /// the online-softmax `main` (see [`Kernel::attention`]).
+    Attention {
+        resident: bool,
+    },
     LayerNorm,
     Embed,
     Step,
@@ -184,6 +191,14 @@ pub enum Kernel {
 }
 
 impl Kernel {
+    /// The attention variant for sequences of `len` keys: scores resident in workgroup memory
+    /// when they fit, the online softmax otherwise.
+    pub fn attention(len: usize) -> Self {
+        Kernel::Attention {
+            resident: len <= ATTENTION_MAX_RESIDENT,
+        }
+    }
+
     /// The matmul variant for inner dimension `k`: vec4 loads of x whenever k % 4 == 0 (rows of
     /// x start on a vec4 boundary then), scalar loads otherwise.
     pub fn matmul(act: Act, k: usize) -> Self {
@@ -214,7 +229,8 @@ pub struct Kernels {
     /// `[x4 as usize][act]`
     matmul: [[wgpu::ComputePipeline; 3]; 2],
     attention_fam: Family,
-    attention: wgpu::ComputePipeline,
+    /// `[online, resident]`
+    attention: [wgpu::ComputePipeline; 2],
     layernorm_fam: Family,
     layernorm: wgpu::ComputePipeline,
     embed_fam: Family,
@@ -315,7 +331,11 @@ impl Kernels {
 
         let (attention_fam, pl) = family(device, "attention", &[Read, ReadWrite]);
         let m = shaders::ATTENTION.module(device);
-        let attention = pipeline(device, &pl, &m, "attention", "main", &[("WG", f64::from(ATTENTION_WG))]);
+        let wg = [("WG", f64::from(ATTENTION_WG))];
+        let attention = [
+            pipeline(device, &pl, &m, "attention (online)", "main", &wg),
+            pipeline(device, &pl, &m, "attention (resident)", "main_resident", &wg),
+        ];
 
         let (layernorm_fam, pl) = family(device, "layernorm", &[ReadWrite, Read, Read, Read]);
         let m = shaders::LAYERNORM.module(device);
@@ -371,7 +391,7 @@ impl Kernels {
                 };
                 &self.matmul[usize::from(x4)][a]
             }
-            Kernel::Attention => &self.attention,
+            Kernel::Attention { resident } => &self.attention[usize::from(resident)],
             Kernel::LayerNorm => &self.layernorm,
             Kernel::Embed => &self.embed,
             Kernel::Step => &self.step,
@@ -385,7 +405,7 @@ impl Kernels {
     fn layout(&self, kernel: Kernel) -> &wgpu::BindGroupLayout {
         match kernel {
             Kernel::Matmul { .. } => &self.matmul_fam.layout,
-            Kernel::Attention => &self.attention_fam.layout,
+            Kernel::Attention { .. } => &self.attention_fam.layout,
             Kernel::LayerNorm => &self.layernorm_fam.layout,
             Kernel::Embed => &self.embed_fam.layout,
             Kernel::Step => &self.step_fam.layout,

@@ -109,7 +109,7 @@ pub fn attention(ctx: &GpuContext, qkv: ArrayView2<'_, f32>, seqs: usize, heads:
     };
     let out = run_one(
         ctx,
-        Kernel::Attention,
+        Kernel::attention(len),
         &p,
         &[&contiguous(qkv), &vec![0f32; rows * d]],
         1,

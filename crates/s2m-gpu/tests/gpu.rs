@@ -255,13 +255,17 @@ fn attention_matches_cpu_for_ragged_lengths() {
         return;
     };
     let mut r = Rng::new(3);
-    // (seqs, len, heads, head_dim): lengths below, at and above the 64-key chunk
+    // (seqs, len, heads, head_dim): lengths below, at and above the 64-key chunk (the resident
+    // kernel), and two above ATTENTION_MAX_RESIDENT = 2048 (the online kernel: a partial last
+    // chunk, and an exact multiple of 64)
     for &(seqs, len, heads, hd) in &[
         (1, 1, 1, 4),
         (2, 7, 2, 16),
         (3, 64, 1, 8),
         (2, 130, 4, 12),
         (1, 70, 2, 128),
+        (1, 2049, 1, 4),
+        (2, 2112, 1, 8),
     ] {
         let d = heads * hd;
         let qkv = r.a2(seqs * len, 3 * d, 1.0);
@@ -274,7 +278,7 @@ fn attention_matches_cpu_for_ragged_lengths() {
             want.slice_mut(s![rows, ..]).assign(&ops::attention(q, k, v, heads));
         }
         let got = s2m_gpu::ops::attention(&ctx, qkv.view(), seqs, heads).unwrap();
-        // NMSE ≤ OP_BAR; online softmax reorders the sums, ~1e-14 in practice
+        // NMSE ≤ OP_BAR; both kernels sum in another order than the CPU, ≤ 8e-13 in practice
         let name = format!("attention s{seqs} l{len} h{heads}x{hd}");
         nmse_arrays(&name, &got, &want, OP_BAR);
     }
