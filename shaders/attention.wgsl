@@ -42,23 +42,76 @@ var<workgroup> p_s: array<f32, WG>;
 var<workgroup> red: array<f32, WG>;
 var<workgroup> scores: array<f32, MAX_RESIDENT>;
 
-@compute @workgroup_size(WG, 1, 1)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = wid.x;
-    let h = wid.y;
-    let s = wid.z;
-    let t = lid.x;
+// Where workgroup (i, h, s) reads and writes: element offsets into qkv / out.
+struct Row {
+    q: u32,      // this query row's Q slice
+    k0: u32,     // key 0's K slice (key j: k0 + j·stride)
+    v0: u32,     // key 0's V slice
+    stride: u32, // one row of qkv: 3·d
+    o: u32,      // this row's output slice
+}
+
+fn row_of(wid: vec3<u32>) -> Row {
     let d = p.heads * p.head_dim;
     let stride = 3u * d;
-    let hoff = h * p.head_dim;
-    let seq0 = s * p.len;
+    let hoff = wid.y * p.head_dim;
+    let seq0 = wid.z * p.len;
+    let base = seq0 * stride + hoff;
+    return Row((seq0 + wid.x) * stride + hoff, base + d, base + 2u * d, stride, (seq0 + wid.x) * d + hoff);
+}
 
-    let qoff = (seq0 + i) * stride + hoff;
+// q_s = this row's Q (call from uniform control flow: ends with a barrier).
+fn load_q(r: Row, t: u32) {
     for (var c = t; c < p.head_dim; c += WG) {
-        q_s[c] = qkv[qoff + c];
-        acc[c] = 0.0;
+        q_s[c] = qkv[r.q + c];
     }
     workgroupBarrier();
+}
+
+// scale · (q · k_j)
+fn score(r: Row, j: u32) -> f32 {
+    let koff = r.k0 + j * r.stride;
+    var dot = 0.0;
+    for (var c = 0u; c < p.head_dim; c++) {
+        dot += q_s[c] * qkv[koff + c];
+    }
+    return dot * p.scale;
+}
+
+// Tree reductions of one value per thread over the workgroup, the result uniform. Call from
+// uniform control flow; the caller barriers before `red` is written again.
+fn reduce_max(t: u32, v: f32) -> f32 {
+    red[t] = v;
+    workgroupBarrier();
+    for (var w = WG / 2u; w > 0u; w = w / 2u) {
+        if (t < w) {
+            red[t] = max(red[t], red[t + w]);
+        }
+        workgroupBarrier();
+    }
+    return red[0];
+}
+
+fn reduce_sum(t: u32, v: f32) -> f32 {
+    red[t] = v;
+    workgroupBarrier();
+    for (var w = WG / 2u; w > 0u; w = w / 2u) {
+        if (t < w) {
+            red[t] = red[t] + red[t + w];
+        }
+        workgroupBarrier();
+    }
+    return red[0];
+}
+
+@compute @workgroup_size(WG, 1, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let t = lid.x;
+    let r = row_of(wid);
+    for (var c = t; c < p.head_dim; c += WG) {
+        acc[c] = 0.0;
+    }
+    load_q(r, t);
 
     // Online softmax. The chunk max is a tree reduction, so m (running max) is uniform across
     // the workgroup. Each thread keeps a partial sum l_t of its own keys' weights (rescaled
@@ -70,22 +123,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         let cnt = min(WG, p.len - j0);
         var sc = NEG_BIG;
         if (j < p.len) {
-            let koff = (seq0 + j) * stride + d + hoff;
-            var dot = 0.0;
-            for (var c = 0u; c < p.head_dim; c++) {
-                dot += q_s[c] * qkv[koff + c];
-            }
-            sc = dot * p.scale;
+            sc = score(r, j);
         }
-        red[t] = sc;
-        workgroupBarrier();
-        for (var w = WG / 2u; w > 0u; w = w / 2u) {
-            if (t < w) {
-                red[t] = max(red[t], red[t + w]);
-            }
-            workgroupBarrier();
-        }
-        let m_new = max(m, red[0]);
+        let m_new = max(m, reduce_max(t, sc));
         let alpha = exp(m - m_new);
         var pj = 0.0;
         if (j < p.len) {
@@ -94,98 +134,55 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         p_s[t] = pj;
         l_t = l_t * alpha + pj;
         workgroupBarrier();
-        let voff = (seq0 + j0) * stride + 2u * d + hoff;
+        let voff = r.v0 + j0 * r.stride;
         for (var c = t; c < p.head_dim; c += WG) {
             var a = acc[c] * alpha;
             for (var jj = 0u; jj < cnt; jj++) {
-                a += p_s[jj] * qkv[voff + jj * stride + c];
+                a += p_s[jj] * qkv[voff + jj * r.stride + c];
             }
             acc[c] = a;
         }
         m = m_new;
-        workgroupBarrier();
+        workgroupBarrier(); // p_s and red are rewritten by the next chunk
     }
-    red[t] = l_t;
-    workgroupBarrier();
-    for (var w = WG / 2u; w > 0u; w = w / 2u) {
-        if (t < w) {
-            red[t] = red[t] + red[t + w];
-        }
-        workgroupBarrier();
-    }
-    let l = red[0];
-
-    let ooff = (seq0 + i) * d + hoff;
+    let l = reduce_sum(t, l_t);
     for (var c = t; c < p.head_dim; c += WG) {
-        out[ooff + c] = acc[c] / l;
+        out[r.o + c] = acc[c] / l;
     }
 }
 
 @compute @workgroup_size(WG, 1, 1)
 fn main_resident(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = wid.x;
-    let h = wid.y;
-    let s = wid.z;
     let t = lid.x;
-    let d = p.heads * p.head_dim;
-    let stride = 3u * d;
-    let hoff = h * p.head_dim;
-    let seq0 = s * p.len;
-
-    let qoff = (seq0 + i) * stride + hoff;
-    for (var c = t; c < p.head_dim; c += WG) {
-        q_s[c] = qkv[qoff + c];
-    }
-    workgroupBarrier();
+    let r = row_of(wid);
+    load_q(r, t);
 
     // Scores of keys t, t + WG, … and this thread's running max.
     var m_t = NEG_BIG;
     for (var j = t; j < p.len; j += WG) {
-        let koff = (seq0 + j) * stride + d + hoff;
-        var dot = 0.0;
-        for (var c = 0u; c < p.head_dim; c++) {
-            dot += q_s[c] * qkv[koff + c];
-        }
-        let sc = dot * p.scale;
+        let sc = score(r, j);
         scores[j] = sc;
         m_t = max(m_t, sc);
     }
-    red[t] = m_t;
-    workgroupBarrier();
-    for (var w = WG / 2u; w > 0u; w = w / 2u) {
-        if (t < w) {
-            red[t] = max(red[t], red[t + w]);
-        }
-        workgroupBarrier();
-    }
-    let m = red[0];
+    let m = reduce_max(t, m_t);
     workgroupBarrier(); // every thread has read red[0] before it is reused
 
-    // Weights exp(score - max) in place, and this thread's partial sum.
+    // Weights exp(score - max) in place, and this thread's partial sum; the reduction's first
+    // barrier also publishes the weights.
     var l_t = 0.0;
     for (var j = t; j < p.len; j += WG) {
         let e = exp(scores[j] - m);
         scores[j] = e;
         l_t += e;
     }
-    red[t] = l_t;
-    workgroupBarrier(); // also publishes the weights
-    for (var w = WG / 2u; w > 0u; w = w / 2u) {
-        if (t < w) {
-            red[t] = red[t] + red[t + w];
-        }
-        workgroupBarrier();
-    }
-    let l = red[0];
+    let l = reduce_sum(t, l_t);
 
     // out = Σ_j w_j · v_j / l, one thread per channel.
-    let voff = seq0 * stride + 2u * d + hoff;
-    let ooff = (seq0 + i) * d + hoff;
     for (var c = t; c < p.head_dim; c += WG) {
         var a = 0.0;
         for (var j = 0u; j < p.len; j++) {
-            a += scores[j] * qkv[voff + j * stride + c];
+            a += scores[j] * qkv[r.v0 + j * r.stride + c];
         }
-        out[ooff + c] = a / l;
+        out[r.o + c] = a / l;
     }
 }

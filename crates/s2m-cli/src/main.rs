@@ -215,10 +215,19 @@ fn is_broken_pipe(e: &anyhow::Error) -> bool {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // Refuse an output path that cannot receive the file before any work is done
+    // (`write_npy_atomic` checks again at write time).
+    let output = match &cli.command {
+        Command::Generate(a) => Some(&a.output),
+        Command::Fbank { output, .. } | Command::Prosody { output, .. } => Some(output),
+        Command::Info { .. } => None,
+    };
+    if let Some(o) = output {
+        check_output_path(o)?;
+    }
     match cli.command {
         Command::Generate(args) => generate(args),
         Command::Fbank { audio, output, downmix } => {
-            check_output_path(&output)?;
             let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
             // Read errors name the file already; the content checks after it do not.
             let feats = s2m::core::audio::fbank_from_waveform(&wave).with_context(|| audio.display().to_string())?;
@@ -230,7 +239,6 @@ fn run(cli: Cli) -> Result<()> {
             output,
             downmix,
         } => {
-            check_output_path(&output)?;
             let model = Model::load(&model)?;
             let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
             // Read errors name the file already; the resampling and content checks do not.
@@ -244,7 +252,6 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn generate(a: GenerateArgs) -> Result<()> {
-    check_output_path(&a.output)?;
     let model = Model::load(&a.model)?;
     let mut opts = GenerateOptions {
         sampler: match a.sampler {

@@ -492,9 +492,8 @@ impl GpuDenoiser {
                 Ok(false)
             }
             slot => {
+                // Each field is the max of two sizes already checked against these limits.
                 let cap = slot.as_ref().map_or(need, |w| need.max(&w.buffers.cap));
-                // Each field is the max of two checked sizes, so this holds; kept for safety.
-                cap.check(&limits, shape)?;
                 log::debug!("s2m-gpu: allocating activations for {shape:?}");
                 *slot = None;
                 let ws = ctx.scoped("allocating activations", || -> Result<Workspace> {
