@@ -121,3 +121,9 @@ def frontend(samples: np.ndarray | torch.Tensor, sr: int) -> torch.Tensor:
     wav = torch.as_tensor(samples, dtype=torch.float32)
     wav16 = resample(wav, sr)
     return fbank(wav16)
+
+
+def resample_to_16k(samples: np.ndarray, sr: int) -> np.ndarray:
+    """float32 mono numpy at `sr` -> float32 numpy at 16 kHz (torchaudio's resampler)."""
+    wav = torch.as_tensor(np.ascontiguousarray(samples, dtype=np.float32))
+    return resample(wav, sr).numpy().astype(np.float32, copy=False)

@@ -101,9 +101,19 @@ def main(argv: list[str] | None = None) -> int:
     n.add_argument("--start", type=int, default=0)
     n.set_defaults(fn=_cmd_noise)
 
+    from .train.run import add_parsers as add_train_parsers
+
+    add_train_parsers(sub)
+    from .evaluate.run import add_parser as add_evaluate_parser
+
+    add_evaluate_parser(sub)
+    from .evaluate.run import add_compare_parser
+
+    add_compare_parser(sub)
+
     a = p.parse_args(argv)
     try:
         return a.fn(a)
-    except (ValueError, OSError, KeyError) as exc:
+    except (ValueError, OSError, KeyError) as exc:  # DataError is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -133,6 +133,8 @@ class Provenance:
     command: str = ""
     seed: int | None = None
     torch_version: str = ""
+    metrics: str = ""
+    commit: str = ""
 
 
 @dataclass

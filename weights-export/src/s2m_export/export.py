@@ -36,6 +36,13 @@ class S2MModel:
         self.denoiser.eval()
         return self
 
+    def train(self, mode: bool = True) -> "S2MModel":
+        """Training mode for the denoiser (its dropouts on); the prosody encoder stays frozen
+        in eval mode, as the paper freezes its expressivity encoder."""
+        self.prosody_encoder.eval()
+        self.denoiser.train(mode)
+        return self
+
     def tensors(self) -> dict[str, Tensor]:
         out: dict[str, Tensor] = {}
         for k, v in self.prosody_encoder.state_dict().items():

@@ -67,6 +67,8 @@ class MDM(nn.Module):
         self.input_process = InputProcess(cfg.motion_dim, d)
         # Non-persistent: recomputed on load, never in the state dict / weights file.
         self.register_buffer("pe", positional_encoding(cfg.max_len, d), persistent=False)
+        # MDM's PositionalEncoding applies dropout after adding pe (training only; SPEC §3).
+        self.pe_dropout = nn.Dropout(cfg.dropout)
         self.embed_timestep = TimestepEmbedder(d)
         self.embed_prosody = nn.Linear(cfg.prosody_dim, d)
         layer = nn.TransformerEncoderLayer(
@@ -102,7 +104,7 @@ class MDM(nn.Module):
         if n + 1 > self.cfg.max_len:
             raise ValueError(f"{n} frames exceed max_len - 1 = {self.cfg.max_len - 1}")
         if isinstance(uncond, bool):
-            keep = torch.zeros(b, 1) if uncond else torch.ones(b, 1)
+            keep = torch.zeros(b, 1, device=x.device) if uncond else torch.ones(b, 1, device=x.device)
         else:
             keep = (~uncond.bool()).float().unsqueeze(1)
         prosody = prosody * keep
@@ -110,7 +112,7 @@ class MDM(nn.Module):
         token = time_emb + self.embed_prosody(prosody)  # [B, d]
         h = self.input_process(x)  # [B, N, d]
         seq = torch.cat([token.unsqueeze(1), h], dim=1).transpose(0, 1)  # [N+1, B, d]
-        seq = seq + self.pe[: n + 1].unsqueeze(1)  # cond token gets pe[0]
+        seq = self.pe_dropout(seq + self.pe[: n + 1].unsqueeze(1))  # cond token gets pe[0]
         if capture is not None:
             capture["pe"] = self.pe[: n + 1]
             capture["time_emb"] = time_emb

@@ -1,0 +1,69 @@
+"""The one record every loader returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FPS = 30
+SAMPLE_RATE = 16000
+
+
+class DataError(ValueError):
+    """A data file that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class Clip:
+    """One speech + motion clip.
+
+    `audio`: float32 mono in [-1, 1] at 16 kHz. `motion`: float32 [T, 129] axis-angle radians at
+    30 fps in SPEC §6 order (13 body joints, 15 left-hand, 15 right-hand, 3 values each).
+    `speaker`, `name`: identifiers; `source`: the file the motion came from.
+    """
+
+    speaker: str
+    name: str
+    audio: np.ndarray
+    motion: np.ndarray
+    source: str
+
+    @property
+    def frames(self) -> int:
+        return int(self.motion.shape[0])
+
+    @property
+    def seconds(self) -> float:
+        return self.frames / FPS
+
+    def audio_span(self, start: int, length: int) -> np.ndarray:
+        """The 16 kHz samples of motion frames [start, start + length)."""
+        a = start * SAMPLE_RATE // FPS
+        b = (start + length) * SAMPLE_RATE // FPS
+        return self.audio[a:b]
+
+
+def check_motion(motion: np.ndarray, path: str) -> np.ndarray:
+    if motion.ndim != 2 or motion.shape[1] != 129:
+        raise DataError(f"{path}: motion has shape {list(motion.shape)}, expected [T, 129]")
+    if motion.shape[0] < 1:
+        raise DataError(f"{path}: no motion frames")
+    if not np.isfinite(motion).all():
+        bad = np.argwhere(~np.isfinite(motion))[0]
+        raise DataError(f"{path}: non-finite motion value at frame {bad[0]}, column {bad[1]}")
+    return np.ascontiguousarray(motion, dtype=np.float32)
+
+
+def fit_audio(audio: np.ndarray, frames: int, path: str, tolerance_s: float = 0.5) -> np.ndarray:
+    """Trim or zero-pad 16 kHz audio to exactly `frames` motion frames; a length mismatch over
+    `tolerance_s` seconds is an error (the pair does not belong together)."""
+    want = frames * SAMPLE_RATE // FPS
+    have = len(audio)
+    if abs(have - want) > tolerance_s * SAMPLE_RATE:
+        raise DataError(
+            f"{path}: audio is {have / SAMPLE_RATE:.2f} s but motion is {frames / FPS:.2f} s"
+        )
+    if have >= want:
+        return np.ascontiguousarray(audio[:want], dtype=np.float32)
+    return np.concatenate([audio, np.zeros(want - have, dtype=np.float32)])

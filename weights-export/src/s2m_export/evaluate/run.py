@@ -1,0 +1,353 @@
+"""`python -m s2m_export evaluate`: sample a model on the validation clips and on speech it
+never saw, and compare with real motion. Writes `metrics.json`, `metrics.md` (tables) and
+`metrics.png` to `--out`.
+
+Sampling uses the PyTorch reference (the Rust CLI computes the same numbers to 1e-4, see
+tests/README.md). Rows:
+- validation clips (held back from training, speakers it trained on): K samples each
+  (default 8) - Var, MaxV, FGD, beat alignment and the realism statistics, against the same
+  clip's real motion;
+- unseen speech: espeak-ng renditions of fixed sentences in a calm and an excited style
+  (quieter/slower/lower vs louder/faster/higher) plus assets/hello.wav - against the envelope
+  (min..max) of the real clips, and calm vs excited vs the null condition for style response;
+- speech-energy vs motion-speed correlation, frame level, against a shuffled-audio control
+  (each motion paired with every other clip's audio).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import audio as audio_io
+from ..data import espeak, windows as win
+from ..data.clip import Clip
+from ..diffusion import Schedule, sample
+from ..export import S2MModel, load
+from ..mdm import guided
+from . import autoencoder as aem
+from . import metrics as M
+
+SENTENCES = [
+    "I never thought it would happen to us, but here we are, and we have to decide today.",
+    "Listen to me, this is the most important thing I will tell you all week.",
+    "We walked along the river and talked about music, science and the history of the city.",
+]
+STYLES = {  # espeak-ng settings: (rate wpm, pitch 0-99, amplitude 0-200)
+    "calm": (120, 30, 50),
+    "excited": (230, 75, 190),
+}
+
+
+@dataclass
+class EvalConfig:
+    sampler: str = "ddim"
+    steps: int = 50
+    eta: float = 0.0
+    guidance: float = 2.5
+    samples: int = 8
+    seed: int = 0
+    ae_steps: int = 600
+
+
+@torch.no_grad()
+def prosody_of(model: S2MModel, a16: np.ndarray) -> torch.Tensor:
+    fb = audio_io.fbank(torch.from_numpy(np.ascontiguousarray(a16, dtype=np.float32)))
+    x = ((fb - model.gcmvn_mean) / model.gcmvn_std).unsqueeze(0)
+    return model.prosody_encoder(x)[0]
+
+
+@torch.no_grad()
+def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfig,
+             seed: int) -> np.ndarray:
+    """K samples [K, frames, 129] in radians. `e=None`: the null condition (prosody zeroed,
+    i.e. the unconditional model alone)."""
+    sched = Schedule.make(f"ddim{ec.steps}" if ec.sampler == "ddim" else str(ec.steps),
+                          steps=model.cfg.diffusion.steps)
+    k = ec.samples
+    g = torch.Generator().manual_seed(seed)
+    noise = torch.randn((k, sched.num_steps + 1, frames, model.cfg.motion.dim), generator=g)
+    den = model.denoiser
+    if e is None:
+        pros = torch.zeros(k, model.cfg.denoiser.prosody_dim)
+
+        def fn(x, t):
+            return den(x, t, pros, uncond=True)
+    else:
+        pros = e.unsqueeze(0).expand(k, -1)
+
+        def fn(x, t):
+            return guided(den, x, t, pros, ec.guidance)
+
+    x0 = sample(fn, sched, noise, sampler=ec.sampler, eta=ec.eta)
+    return (x0 * model.motion_std + model.motion_mean).numpy()
+
+
+def render_style(style: str, text: str) -> np.ndarray:
+    rate, pitch, amp = STYLES[style]
+    u = espeak.Utterance(text=text, lang="en-us", variant="m3", rate=rate, pitch=pitch,
+                         amplitude=amp, gap=0 if style == "excited" else 4)
+    return espeak.synthesize(u)
+
+
+def _mean_stats(motions: list[np.ndarray]) -> dict:
+    st = [M.part_stats(m) for m in motions]
+    return {p: {k: float(np.nanmean([s[p][k] for s in st])) for k in st[0][p]} for p in st[0]}
+
+
+def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=print,
+             extra_wavs: list[str] | None = None) -> dict:
+    t0 = time.time()
+    model = load(model_path)
+    max_frames = model.cfg.motion.max_frames
+    train, val = win.split(clips)
+    if not val:
+        raise ValueError("no validation clips (a speaker with two or more clips is needed)")
+    real_long = [c for c in clips if c.seconds >= 5]
+    out.mkdir(parents=True, exist_ok=True)
+    mean = model.motion_mean.numpy()
+    std = model.motion_std.numpy()
+
+    # Motion autoencoder for FGD, on the training split (normalised like the denoiser's x0).
+    tw = aem.windows_of([(c.motion - mean) / std for c in train], stride=4)
+    ae = aem.train_ae(tw, steps=ec.ae_steps, seed=ec.seed, log=log)
+
+    def codes(motions):
+        return aem.codes(ae, aem.windows_of([(m - mean) / std for m in motions], stride=8))
+
+    rows: dict[str, dict] = {}
+    gen_val: list[np.ndarray] = []
+    real_val: list[np.ndarray] = []
+    per_input: list[np.ndarray] = []
+    for i, c in enumerate(val):
+        n = min(c.frames, max_frames)
+        e = prosody_of(model, c.audio_span(0, n))
+        s = generate(model, e, n, ec, ec.seed + i)
+        per_input.append(s)
+        gen_val += list(s)
+        real = c.motion[:n]
+        real_val.append(real)
+        rows[f"val {c.speaker}/{c.name}"] = {
+            "generated": _mean_stats(list(s)), "real": M.part_stats(real),
+            "beat_align": float(np.nanmean([M.beat_align(c.audio_span(0, n), m) for m in s])),
+            "beat_align_real": M.beat_align(c.audio_span(0, n), real),
+        }
+        log(f"  {c.speaker}/{c.name}: {K(rows, c)} ({time.time() - t0:.0f} s)")
+
+    # Unseen speech: calm vs excited vs the null condition.
+    style_rows: dict[str, dict] = {}
+    unseen_motions: dict[str, list[np.ndarray]] = {"calm": [], "excited": [], "null": []}
+    unseen_audio: list[tuple[np.ndarray, np.ndarray]] = []
+    for j, text in enumerate(SENTENCES):
+        for style in STYLES:
+            a = render_style(style, text)
+            n = min(len(a) * 30 // 16000, max_frames)
+            s = generate(model, prosody_of(model, a[: n * 16000 // 30]), n, ec, 1000 + j)
+            unseen_motions[style] += list(s)
+            unseen_audio += [(a[: n * 16000 // 30], m) for m in s]
+        n = min(150, max_frames)
+        unseen_motions["null"] += list(generate(model, None, n, ec, 2000 + j))
+    for name, ms in unseen_motions.items():
+        style_rows[name] = _mean_stats(ms)
+    for w in extra_wavs or []:
+        a, sr = audio_io.read_wav(w)
+        a = audio_io.resample_to_16k(a, sr)
+        n = min(len(a) * 30 // 16000, max_frames)
+        s = generate(model, prosody_of(model, a[: n * 16000 // 30]), n, ec, 3000)
+        style_rows[Path(w).name] = _mean_stats(list(s))
+    log(f"  unseen speech done ({time.time() - t0:.0f} s)")
+
+    envelope = {p: {k: [float(min(M.part_stats(c.motion)[p][k] for c in real_long)),
+                        float(max(M.part_stats(c.motion)[p][k] for c in real_long))]
+                    for k in ("speed", "range", "jitter", "autocorr5")} for p in M.PARTS}
+
+    # Frame-level speech energy vs motion speed, against shuffled audio.
+    pairs = [(val[i].audio_span(0, per_input[i].shape[1]), m)
+             for i in range(len(val)) for m in per_input[i]] + unseen_audio
+    r = [M.energy_speed_corr(a, m) for a, m in pairs]
+    shuffled = []
+    for i, (_, m) in enumerate(pairs):
+        for j, (a2, m2) in enumerate(pairs):
+            if j == i or len(a2) * 30 // 16000 < m.shape[0]:
+                continue
+            shuffled.append(M.energy_speed_corr(a2[: m.shape[0] * 16000 // 30], m))
+    real_r = [M.energy_speed_corr(c.audio, c.motion) for c in real_long]
+    real_shuf = [M.energy_speed_corr(c2.audio[: c.frames * 16000 // 30], c.motion)
+                 for c in real_long for c2 in real_long if c2 is not c and c2.frames >= c.frames]
+
+    summary = {
+        "FGD": M.fgd(codes(real_val), codes(gen_val)),
+        "FGD_real_train_vs_val": M.fgd(codes(real_val), codes([c.motion for c in train])),
+        "Var": M.sample_variance(per_input),
+        "MaxV": M.max_v(gen_val),
+        "MaxV_real": M.max_v(real_val),
+        "beat_align": float(np.nanmean([rows[k]["beat_align"] for k in rows])),
+        "beat_align_real": float(np.nanmean([rows[k]["beat_align_real"] for k in rows])),
+        "energy_speed_r": float(np.nanmean(r)),
+        "energy_speed_r_shuffled": [float(np.nanmean(shuffled)), float(np.nanstd(shuffled))],
+        "energy_speed_r_real": float(np.nanmean(real_r)),
+        "energy_speed_r_real_shuffled": [float(np.nanmean(real_shuf)), float(np.nanstd(real_shuf))],
+    }
+    result = {"model": model_path, "config": ec.__dict__, "summary": summary, "validation": rows,
+              "unseen": style_rows, "real_envelope": envelope,
+              "minutes": round((time.time() - t0) / 60, 1)}
+    (out / "metrics.json").write_text(json.dumps(result, indent=2))
+    (out / "metrics.md").write_text(markdown(result))
+    plot(result, out / "metrics.png")
+    return result
+
+
+def K(rows, c) -> str:
+    r = rows[f"val {c.speaker}/{c.name}"]
+    g, re = r["generated"], r["real"]
+    return (f"hand speed {g['hands']['speed']:.3f} vs real {re['hands']['speed']:.3f}, "
+            f"body ac5 {g['body']['autocorr5']:.2f}, hands ac5 {g['hands']['autocorr5']:.2f}")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, list):
+        return f"{v[0]:.3f} ± {v[1]:.3f}"
+    if isinstance(v, float) and (math.isnan(v)):
+        return "n/a"
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def markdown(res: dict) -> str:
+    ec = res["config"]
+    lines = [f"Sampler {ec['sampler']}-{ec['steps']} (eta {ec['eta']}), guidance {ec['guidance']}, "
+             f"{ec['samples']} samples per input, seed {ec['seed']}.", "",
+             "| metric | value |", "|---|---:|"]
+    lines += [f"| {k} | {_fmt(v)} |" for k, v in res["summary"].items()]
+    lines += ["", "| input | part | speed gen / real (rad/s, 5-frame smoothed) | range gen / real "
+              "(rad) | jitter gen / real | autocorr lag 5 gen / real |", "|---|---|---|---|---|---|"]
+    for name, r in res["validation"].items():
+        for p in ("body", "hands"):
+            g, re = r["generated"][p], r["real"][p]
+            lines.append(f"| {name} | {p} | {g['speed']:.3f} / {re['speed']:.3f} | "
+                         f"{g['range']:.3f} / {re['range']:.3f} | {g['jitter']:.2f} / "
+                         f"{re['jitter']:.2f} | {g['autocorr5']:.2f} / {re['autocorr5']:.2f} |")
+    env = res["real_envelope"]
+    lines += ["", "| unseen speech | part | speed | range | jitter | autocorr lag 5 |",
+              "|---|---|---|---|---|---|"]
+    for p in ("body", "hands"):
+        e = env[p]
+        lines.append(f"| real clips (min..max) | {p} | {e['speed'][0]:.3f}..{e['speed'][1]:.3f} | "
+                     f"{e['range'][0]:.3f}..{e['range'][1]:.3f} | {e['jitter'][0]:.2f}.."
+                     f"{e['jitter'][1]:.2f} | {e['autocorr5'][0]:.2f}..{e['autocorr5'][1]:.2f} |")
+    for name, st in res["unseen"].items():
+        for p in ("body", "hands"):
+            g = st[p]
+            lines.append(f"| {name} | {p} | {g['speed']:.3f} | {g['range']:.3f} | "
+                         f"{g['jitter']:.2f} | {g['autocorr5']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ("speed", "range", "jitter", "autocorr5")
+    fig, axes = plt.subplots(2, 4, figsize=(14, 6))
+    env = res["real_envelope"]
+    for pi, p in enumerate(("body", "hands")):
+        for ki, k in enumerate(keys):
+            ax = axes[pi][ki]
+            names, gen, real = [], [], []
+            for name, r in res["validation"].items():
+                names.append(name.split("/")[0].replace("val ", ""))
+                gen.append(r["generated"][p][k])
+                real.append(r["real"][p][k])
+            for name, st in res["unseen"].items():
+                names.append(name[:10])
+                gen.append(st[p][k])
+                real.append(float("nan"))
+            x = np.arange(len(names))
+            ax.bar(x - 0.2, gen, 0.4, label="generated")
+            ax.bar(x + 0.2, real, 0.4, label="real (same clip)")
+            ax.axhspan(env[p][k][0], env[p][k][1], color="gray", alpha=0.15, label="real envelope")
+            ax.set_xticks(x, names, rotation=45, ha="right", fontsize=7)
+            ax.set_title(f"{p} {k}", fontsize=9)
+            if pi == 0 and ki == 0:
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("evaluate", help="metrics of a model on validation and unseen speech")
+    e.add_argument("--model", required=True)
+    e.add_argument("--talkshow", action="append", default=[], metavar="DIR")
+    e.add_argument("--beat2", action="append", default=[], metavar="DIR")
+    e.add_argument("--wav", action="append", default=[], help="extra unseen speech files")
+    e.add_argument("--out", required=True)
+    e.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"])
+    e.add_argument("--steps", type=int, default=50)
+    e.add_argument("--eta", type=float, default=0.0)
+    e.add_argument("--guidance", type=float, default=2.5)
+    e.add_argument("--samples", type=int, default=8)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--ae-steps", type=int, default=600)
+    e.add_argument("--threads", type=int, default=0)
+    e.set_defaults(fn=_cmd)
+
+
+def _cmd(a) -> int:
+    from ..train.run import load_sources
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    ec = EvalConfig(sampler=a.sampler, steps=a.steps, eta=a.eta, guidance=a.guidance,
+                    samples=a.samples, seed=a.seed, ae_steps=a.ae_steps)
+    clips = load_sources(a.talkshow, a.beat2)
+    import sys
+
+    res = evaluate(a.model, clips, ec, Path(a.out), log=lambda m: print(m, file=sys.stderr),
+                   extra_wavs=a.wav)
+    print(markdown(res))
+    return 0
+
+
+def compare_table(named: list[tuple[str, dict]]) -> str:
+    """One row per evaluated run: FGD, Var, MaxV, beat alignment, and the generated/real ratio
+    of hand and body speed on the validation clips."""
+    lines = ["| run | FGD | Var | MaxV | beat align | body speed gen/real | hand speed gen/real |"
+             " hands autocorr5 |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, res in named:
+        s = res["summary"]
+        v = res["validation"].values()
+        ratio = {p: float(np.mean([r["generated"][p]["speed"] / r["real"][p]["speed"] for r in v]))
+                 for p in ("body", "hands")}
+        ac = float(np.mean([r["generated"]["hands"]["autocorr5"] for r in v]))
+        lines.append(f"| {label} | {s['FGD']:.2f} | {s['Var']:.4f} | {s['MaxV']:.4f} | "
+                     f"{s['beat_align']:.3f} | {ratio['body']:.2f} | {ratio['hands']:.2f} | "
+                     f"{ac:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def add_compare_parser(sub) -> None:
+    c = sub.add_parser("compare", help="one table from several evaluate runs")
+    c.add_argument("runs", nargs="+", metavar="LABEL=DIR",
+                   help="a label and the --out folder of an evaluate run")
+    c.add_argument("-o", "--output", default=None, help="also write the table here")
+    c.set_defaults(fn=_cmd_compare)
+
+
+def _cmd_compare(a) -> int:
+    named = []
+    for spec in a.runs:
+        label, _, d = spec.partition("=")
+        named.append((label, json.loads((Path(d) / "metrics.json").read_text())))
+    t = compare_table(named)
+    if a.output:
+        Path(a.output).write_text(t)
+    print(t)
+    return 0

@@ -1,0 +1,326 @@
+"""Train the MDM denoiser (SPEC §5), single process or DDP under `torchrun`.
+
+One loop, top to bottom (nanoGPT-style): config dataclass -> data (clips, split, windows,
+frozen-encoder embeddings, normalisation) -> model -> AdamW + EMA -> steps -> checkpoints ->
+export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of the model.
+
+- x0 = (motion - mean) / std with the training split's statistics (stored in the export).
+- t ~ U[0, T); x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps; the model predicts x0.
+- loss = mean((x0_hat - x0)^2) + lambda_vel * mean((dx0_hat - dx0)^2), dx[n] = x[n+1] - x[n].
+- condition dropout: the prosody vector is zeroed per sample with `cfg.diffusion.cond_drop_prob`
+  (0.1), so the model also learns the null condition CFG needs.
+- Windows come in length buckets; every batch is one bucket (no padding, no mask), with
+  `tokens // length` windows, so the model sees every length it will be asked to generate.
+- `--mirror` adds left/right-mirrored copies of every training window (axis-angle (x, y, z)
+  -> (x, -y, -z) with left and right joints swapped), doubling the data.
+- DDP: `torchrun --nproc-per-node N -m s2m_export train ...`; gloo on CPU, NCCL on CUDA;
+  each rank draws its own batches (seed + rank); rank 0 logs, checkpoints and exports.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from .. import audio as audio_io
+from ..config import DenoiserConfig, ModelConfig, preset
+from ..data.clip import Clip
+from ..data import windows as win
+from ..diffusion import Schedule, q_sample
+from ..mdm import MDM
+from .progress import Progress
+
+# Left/right mirror of the 43 joints (SPEC §6 order): collars, shoulders, elbows, wrists and
+# the two hands swap; spine, neck and head map to themselves.
+_BODY_MIRROR = [0, 1, 2, 3, 5, 4, 6, 8, 7, 10, 9, 12, 11]
+JOINT_MIRROR = _BODY_MIRROR + list(range(28, 43)) + list(range(13, 28))
+
+
+def mirror(motion: np.ndarray) -> np.ndarray:
+    """Reflect [T, 129] axis-angle motion through the body's sagittal plane."""
+    m = motion.reshape(motion.shape[0], 43, 3)[:, JOINT_MIRROR].copy()
+    m[:, :, 1:] *= -1
+    return m.reshape(motion.shape[0], 129)
+
+
+@dataclass
+class TrainConfig:
+    """Flat training config; every field is a `--flag` (underscores as dashes)."""
+
+    model_preset: str = "demo"  # denoiser/encoder sizes: tiny, demo, paper
+    latent_dim: int = 0  # 0: the preset's
+    num_layers: int = 0
+    ff_size: int = 0
+    num_heads: int = 0
+    dropout: float = -1.0  # < 0: the preset's (paper 0.1)
+    lengths: str = "45,90,150,240,300"  # window lengths (frames) of the buckets
+    stride: int = 5  # window stride (frames)
+    tokens: int = 5760  # frames per batch (batch = tokens // length); paper: 64 x 300
+    steps: int = 10000
+    lr: float = 1e-4
+    warmup: int = 200
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    lambda_vel: float = 0.5
+    cond_drop_prob: float = 0.1
+    ema: float = 0.999
+    mirror: bool = False
+    seed: int = 0
+    checkpoint_every: int = 1000
+    max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
+    log_every: int = 50
+
+
+PRESETS = {
+    # The paper's hyper-parameters (SPEC §5): batch 64 of ~10 s clips, lr 1e-4, 500k steps.
+    "paper": dict(model_preset="paper", lengths="300", tokens=64 * 300, steps=500_000, lr=1e-4,
+                  warmup=0, lambda_vel=0.5, ema=0.9999, checkpoint_every=10_000),
+    # Small enough for 2 CPU cores in about an hour (the bundled demo model).
+    "cpu-demo": dict(model_preset="demo", latent_dim=128, num_layers=4, ff_size=256,
+                     num_heads=4, dropout=0.05, lengths="45,90,150,240,300", tokens=2880,
+                     steps=6000, lr=1e-3, warmup=200, lambda_vel=0.5, ema=0.998, mirror=True,
+                     checkpoint_every=500),
+    # A few seconds: CI's end-to-end check.
+    "toy": dict(model_preset="tiny", lengths="16,32", stride=8, tokens=128, steps=4, lr=1e-3,
+                warmup=0, ema=0.9, checkpoint_every=2, log_every=1),
+}
+
+
+def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> DenoiserConfig:
+    d = copy.deepcopy(preset(tc.model_preset).denoiser)
+    for k in ("latent_dim", "num_layers", "ff_size", "num_heads"):
+        v = getattr(tc, k)
+        if v:
+            setattr(d, k, v)
+    if tc.dropout >= 0:
+        d.dropout = tc.dropout
+    d.prosody_dim = prosody_dim
+    d.max_len = max(d.max_len, max_frames + 1)
+    return d
+
+
+@dataclass
+class Prepared:
+    """Everything the loop needs, computed once: per bucket the normalised windows
+    [n, L, 129] and their frozen-encoder embeddings [n, E]."""
+
+    buckets: dict[int, tuple[torch.Tensor, torch.Tensor]]
+    motion_mean: np.ndarray
+    motion_std: np.ndarray
+    n_windows: int
+    clips: list[str] = field(default_factory=list)
+
+
+@torch.no_grad()
+def embed(encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
+          a16: np.ndarray) -> torch.Tensor:
+    fb = audio_io.fbank(torch.from_numpy(np.ascontiguousarray(a16, dtype=np.float32)))
+    return encoder(((fb - g_mean) / g_std).unsqueeze(0))[0]
+
+
+def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
+            tc: TrainConfig, log=print) -> Prepared:
+    mean, std = win.stats(train)
+    lengths = [int(x) for x in tc.lengths.split(",")]
+    buckets = {}
+    total = 0
+    t0 = time.time()
+    for length in lengths:
+        ws = win.windows(train, length, tc.stride)
+        if not ws:
+            # A length longer than every clip but one with an exact fit: take whole clips.
+            continue
+        xs, es = [], []
+        for w in ws:
+            c = train[w.clip]
+            m = c.motion[w.start:w.start + length]
+            e = embed(encoder, g_mean, g_std, c.audio_span(w.start, length))
+            variants = [m, mirror(m)] if tc.mirror else [m]
+            for v in variants:
+                xs.append((v - mean) / std)
+                es.append(e)
+        buckets[length] = (torch.from_numpy(np.stack(xs)).float(), torch.stack(es).float())
+        total += len(xs)
+        log(f"  bucket {length:4d} frames: {len(xs)} windows ({time.time() - t0:.0f} s)")
+    if not buckets:
+        raise ValueError(f"no training windows: every clip is shorter than {min(lengths)} frames")
+    return Prepared(buckets, mean, std, total, [c.name for c in train])
+
+
+def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2).mean()
+
+
+def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
+           tc: TrainConfig, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    b = x0.shape[0]
+    dev = x0.device
+    t = torch.randint(0, sched.num_steps, (b,), generator=gen).to(dev)
+    eps = torch.randn(x0.shape, generator=gen).to(dev)
+    x_t = q_sample(sched, x0.cpu(), t.cpu(), eps.cpu()).to(dev)
+    drop = (torch.rand(b, generator=gen) < tc.cond_drop_prob).to(dev)
+    x0_hat = model(x_t, t, e, uncond=drop)
+    mse = (x0_hat - x0).pow(2).mean()
+    vel = velocity_loss(x0_hat, x0)
+    return mse, vel
+
+
+def _ddp() -> tuple[int, int, torch.device]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world > 1 and not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend=backend)
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        torch.cuda.set_device(local)
+        return rank, world, torch.device("cuda", local)
+    return rank, world, torch.device("cpu")
+
+
+def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int,
+          out_dir: str | Path, resume: str | Path | None = None, log=print,
+          cfg_diffusion=None) -> dict:
+    """Run the loop; returns a dict with the final EMA denoiser state, its config and the
+    loss history. Rank 0 writes `out_dir/checkpoint.pt` and `out_dir/loss.png`."""
+    rank, world, device = _ddp()
+    out_dir = Path(out_dir)
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(tc.seed)
+    dcfg = denoiser_config(tc, prosody_dim, max_frames)
+    model = MDM(dcfg).to(device)
+    ema = copy.deepcopy(model).eval()
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    history: list[dict] = []
+    step = 0
+    if resume:
+        ck = torch.load(str(resume), map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        ema.load_state_dict(ck["ema"])
+        opt.load_state_dict(ck["opt"])
+        step, history = ck["step"], ck["history"]
+        log(f"resumed from {resume} at step {step}")
+    net: nn.Module = model
+    if world > 1:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    sched = Schedule.make("", steps=1000 if cfg_diffusion is None else cfg_diffusion.steps)
+    gen = torch.Generator().manual_seed(tc.seed * 1000 + rank + 7919 * step)
+    lengths = sorted(prepared.buckets)
+    per_rank_tokens = max(1, tc.tokens // world)
+    prog = Progress(tc.steps, "denoiser", log=log, start=step, enabled=rank == 0)
+    t0 = time.time()
+    model.train()
+    run_mse = run_vel = 0.0
+    n_run = 0
+    while step < tc.steps:
+        length = lengths[int(torch.randint(0, len(lengths), (1,), generator=gen))]
+        xs, es = prepared.buckets[length]
+        bsz = max(1, min(len(xs), per_rank_tokens // length))
+        idx = torch.randint(0, len(xs), (bsz,), generator=gen)
+        x0, e = xs[idx].to(device), es[idx].to(device)
+        lr = tc.lr * min(1.0, (step + 1) / tc.warmup) if tc.warmup else tc.lr
+        for g in opt.param_groups:
+            g["lr"] = lr
+        mse, vel = losses(net, sched, x0, e, tc, gen)
+        loss = mse + tc.lambda_vel * vel
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.grad_clip:
+            nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+        opt.step()
+        with torch.no_grad():
+            for pe, pm in zip(ema.parameters(), model.parameters()):
+                pe.lerp_(pm, 1 - tc.ema)
+        step += 1
+        run_mse += float(mse)
+        run_vel += float(vel)
+        n_run += 1
+        if step % tc.log_every == 0 or step == tc.steps:
+            history.append({"step": step, "mse": run_mse / n_run, "vel": run_vel / n_run,
+                            "loss": (run_mse + tc.lambda_vel * run_vel) / n_run,
+                            "minutes": (time.time() - t0) / 60})
+            run_mse = run_vel = 0.0
+            n_run = 0
+        prog.update(step, loss=float(loss), mse=float(mse), lr=lr)
+        out_of_time = tc.max_minutes and (time.time() - t0) / 60 > tc.max_minutes
+        if out_of_time and world > 1:
+            flag = torch.tensor([1.0 if out_of_time else 0.0])
+            dist.all_reduce(flag)
+            out_of_time = bool(flag.item())
+        if rank == 0 and (step % tc.checkpoint_every == 0 or step == tc.steps or out_of_time):
+            save_checkpoint(out_dir / "checkpoint.pt", model, ema, opt, step, history, tc, dcfg)
+            plot_loss(history, out_dir / "loss.png")
+        if out_of_time:
+            log(f"stopping at step {step}: --max-minutes {tc.max_minutes} reached")
+            break
+    prog.close()
+    if world > 1:
+        dist.barrier()
+    return {"ema": {k: v.detach().cpu() for k, v in ema.state_dict().items()},
+            "denoiser_config": dcfg, "history": history, "step": step, "rank": rank,
+            "world": world}
+
+
+def save_checkpoint(path: Path, model, ema, opt, step, history, tc, dcfg) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "ema": ema.state_dict(), "opt": opt.state_dict(),
+                "step": step, "history": history, "train_config": dataclasses.asdict(tc),
+                "denoiser_config": dataclasses.asdict(dcfg)}, str(tmp))
+    os.replace(tmp, path)
+
+
+def plot_loss(history: list[dict], path: Path) -> None:
+    if not history:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [h["step"] for h in history]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(steps, [h["loss"] for h in history], label="total")
+    ax.plot(steps, [h["mse"] for h in history], label="MSE (x0)")
+    ax.plot(steps, [h["vel"] for h in history], label="velocity")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss (normalised units)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def history_json(history: list[dict]) -> str:
+    return json.dumps(history)
+
+
+def model_config_for(tc: TrainConfig, dcfg: DenoiserConfig, enc_cfg, max_frames: int) -> ModelConfig:
+    cfg = preset(tc.model_preset)
+    cfg.preset = tc.model_preset
+    cfg.prosody_encoder = enc_cfg
+    cfg.denoiser = dcfg
+    cfg.diffusion.cond_drop_prob = tc.cond_drop_prob
+    cfg.motion.max_frames = max_frames
+    cfg.validate()
+    return cfg
+
+

@@ -1,0 +1,192 @@
+"""`python -m s2m_export pretrain-encoder` and `python -m s2m_export train`: from data folders
+to an exported model file (the glue between data, the two trainers and export)."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from ..config import EcapaConfig, preset
+from ..data import beat2, talkshow
+from ..data import windows as win
+from ..data.clip import Clip
+from ..ecapa_tdnn import ECAPA_TDNN
+from ..export import S2MModel, randomize_, save
+from ..mdm import MDM
+from . import denoiser as dn
+from . import prosody
+
+TALKSHOW_LICENCE = ("non-commercial research use only (TalkSHOW data terms, Max Planck "
+                    "Institute for Intelligent Systems); not MIT/Apache")
+
+
+def log(msg: str) -> None:
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def load_sources(talkshow_dirs: list[str], beat2_dirs: list[str]) -> list[Clip]:
+    clips: list[Clip] = []
+    for d in talkshow_dirs:
+        clips += talkshow.load_dir(d)
+    for d in beat2_dirs:
+        clips += beat2.load_dir(d)
+    if not clips:
+        raise ValueError("no data: give --talkshow DIR and/or --beat2 DIR")
+    return clips
+
+
+def git_commit() -> str:
+    try:
+        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                           text=True, check=False, cwd=Path(__file__).parent)
+        return r.stdout.strip()
+    except OSError:
+        return ""
+
+
+def encoder_config(name: str) -> EcapaConfig:
+    return preset(name).prosody_encoder
+
+
+def cmd_pretrain_encoder(a) -> int:
+    torch.set_num_threads(a.threads or torch.get_num_threads())
+    clips = load_sources(a.talkshow, a.beat2)
+    train, _val = win.split(clips)
+    cfg = encoder_config(a.model_preset)
+    t0 = time.time()
+    log(f"prosody corpus: {a.espeak} espeak utterances + {len(train)} real training clips")
+    items = prosody.build_corpus(a.espeak, a.seed, train, teacher=a.teacher != "none", log=log)
+    log(f"  {len(items)} items in {time.time() - t0:.0f} s")
+    enc, gm, gs, report = prosody.pretrain(cfg, items, a.steps, a.batch, a.lr, a.seed, log=log)
+    report["teacher"] = a.teacher
+    report["minutes"] = round((time.time() - t0) / 60, 1)
+    Path(a.output).parent.mkdir(parents=True, exist_ok=True)
+    prosody.save_encoder(enc, gm, gs, cfg, report, a.output)
+    log(prosody.report_json(report))
+    print(f"wrote {a.output}")
+    return 0
+
+
+def _encoder(a, cfg_name: str):
+    if a.encoder == "random":
+        # For toy runs: a randomly initialised (frozen) encoder with unit gcmvn.
+        cfg = encoder_config(cfg_name)
+        enc = ECAPA_TDNN(cfg)
+        randomize_(enc, torch.Generator().manual_seed(a.seed))
+        enc.eval()
+        return enc, torch.full((80,), 10.0), torch.full((80,), 3.0), {"encoder": "random"}, cfg
+    enc, gm, gs, report = prosody.load_encoder(a.encoder)
+    return enc, gm, gs, report, enc.cfg
+
+
+def cmd_train(a) -> int:
+    tc = dn.TrainConfig(**dn.PRESETS[a.preset]) if a.preset else dn.TrainConfig()
+    for f in dataclasses.fields(tc):
+        v = getattr(a, f.name, None)
+        if v is not None:
+            setattr(tc, f.name, v)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    clips = load_sources(a.talkshow, a.beat2)
+    train, val = win.split(clips)
+    log(f"train: {[c.speaker + '/' + c.name for c in train]}")
+    log(f"validation: {[c.speaker + '/' + c.name for c in val]}")
+    enc, gm, gs, enc_report, enc_cfg = _encoder(a, tc.model_preset)
+    for p in enc.parameters():
+        p.requires_grad_(False)
+    lengths = [int(x) for x in tc.lengths.split(",")]
+    max_frames = max(lengths)
+    prepared = dn.prepare(train, enc, gm, gs, tc, log=log)
+    log(f"{prepared.n_windows} training windows; config {json.dumps(dataclasses.asdict(tc))}")
+    out = Path(a.out)
+    result = dn.train(tc, prepared, enc_cfg.embed_dim, max_frames, out,
+                      resume=a.resume, log=log)
+    if result["rank"] != 0:
+        return 0
+    cfg = dn.model_config_for(tc, result["denoiser_config"], enc_cfg, max_frames)
+    cfg.provenance.data = (a.data_description or
+                           f"{len(train)} training clips ({sum(c.seconds for c in train):.0f} s): "
+                           + ", ".join(sorted({c.speaker for c in train}))
+                           + f"; validation: {', '.join(c.speaker + '/' + c.name for c in val)}")
+    cfg.provenance.licence = a.licence or (TALKSHOW_LICENCE if a.talkshow else "see data")
+    cfg.provenance.date = datetime.date.today().isoformat()
+    cfg.provenance.command = "python -m s2m_export " + " ".join(sys.argv[1:]) \
+        if a.command_line is None else a.command_line
+    cfg.provenance.seed = tc.seed
+    cfg.provenance.torch_version = torch.__version__.split("+")[0]
+    cfg.provenance.commit = git_commit()
+    den = MDM(result["denoiser_config"])
+    den.load_state_dict(result["ema"])
+    model = S2MModel(cfg=cfg, prosody_encoder=enc, denoiser=den, gcmvn_mean=gm.float(),
+                     gcmvn_std=gs.float(),
+                     motion_mean=torch.from_numpy(prepared.motion_mean),
+                     motion_std=torch.from_numpy(prepared.motion_std)).eval()
+    path = out / "model.safetensors"
+    tmp = path.with_suffix(".tmp")
+    save(model, tmp)
+    os.replace(tmp, path)
+    (out / "train_report.json").write_text(json.dumps({
+        "train_config": dataclasses.asdict(tc), "steps": result["step"], "world": result["world"],
+        "encoder": enc_report, "windows": prepared.n_windows,
+        "final_loss": result["history"][-1] if result["history"] else None}, indent=2))
+    print(f"wrote {path} after {result['step']} steps")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    def data_args(p):
+        p.add_argument("--talkshow", action="append", default=[], metavar="DIR",
+                       help="TalkSHOW root (<speaker>/<clip>/ or <speaker>/<video>/<clip>/), "
+                            "with hand_component.json")
+        p.add_argument("--beat2", action="append", default=[], metavar="DIR",
+                       help="BEAT2 root (smplxflame_30/ + wave16k/)")
+        p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+
+    e = sub.add_parser("pretrain-encoder", help="pretrain the prosody encoder")
+    data_args(e)
+    e.add_argument("--model-preset", default="demo", choices=["tiny", "demo", "paper"])
+    e.add_argument("--espeak", type=int, default=1500, help="espeak-ng utterances to synthesise")
+    e.add_argument("--teacher", default="resemblyzer", choices=["resemblyzer", "none"])
+    e.add_argument("--steps", type=int, default=600)
+    e.add_argument("--batch", type=int, default=32)
+    e.add_argument("--lr", type=float, default=2e-3)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("-o", "--output", required=True, help="encoder checkpoint (.pt)")
+    e.set_defaults(fn=cmd_pretrain_encoder)
+
+    t = sub.add_parser("train", help="train the denoiser and export a model file")
+    data_args(t)
+    t.add_argument("--preset", default=None, choices=sorted(dn.PRESETS),
+                   help="training preset (paper, cpu-demo, toy); flags override its values")
+    t.add_argument("--encoder", required=True,
+                   help="prosody encoder checkpoint from pretrain-encoder, or `random`")
+    t.add_argument("--out", required=True, help="run folder: checkpoint.pt, loss.png, model")
+    t.add_argument("--resume", default=None, help="checkpoint.pt to continue from")
+    t.add_argument("--licence", default=None)
+    t.add_argument("--data-description", default=None)
+    t.add_argument("--command-line", default=None, help=argparse_suppress())
+    for f in dataclasses.fields(dn.TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            t.add_argument(flag, dest=f.name, default=None, action="store_true")
+            t.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name, action="store_false")
+        else:
+            typ = {"int": int, "float": float, "str": str}.get(str(f.type), str)
+            t.add_argument(flag, dest=f.name, type=typ, default=None,
+                           help=f"(default {f.default})")
+    t.set_defaults(fn=cmd_train)
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS
