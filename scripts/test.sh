@@ -5,9 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { printf '\n=== %s ===\n' "$*"; }
 
-step "system packages (lavapipe for the GPU tests)"
+step "system packages (lavapipe for the GPU tests, espeak-ng for the data tests)"
 need=()
-for p in mesa-vulkan-drivers libvulkan1 python3-venv; do
+for p in mesa-vulkan-drivers libvulkan1 python3-venv espeak-ng; do
   dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
 done
 command -v cc >/dev/null 2>&1 || need+=(build-essential) # the linker rustc calls
@@ -23,7 +23,7 @@ fi
 
 step "python venv (.venv) with the pinned reference stack"
 [ -x .venv/bin/python ] || python3 -m venv .venv
-.venv/bin/pip install -q -e 'weights-export[test]'
+.venv/bin/pip install -q -e 'weights-export[test,train]'
 
 step "rust components"
 if ! command -v cargo >/dev/null 2>&1; then
@@ -39,8 +39,12 @@ cargo --version
 step "formatting"
 cargo fmt --all --check
 
-step "python reference tests"
-.venv/bin/python -m pytest -q weights-export/tests
+step "CLI build (the Python tests run the s2m binary on a trained toy model)"
+cargo build --release -p s2m-cli
+
+step "python reference, data and training tests"
+# Required, not skipped: the real clips in ../shared/data, espeak-ng and the s2m binary.
+S2M_REQUIRE_DATA=1 S2M_REQUIRE_CLI=1 .venv/bin/python -m pytest -q weights-export/tests
 
 step "clippy"
 cargo clippy --workspace --all-targets -- -D warnings

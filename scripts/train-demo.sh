@@ -13,7 +13,7 @@ PY=.venv/bin/python
 command -v espeak-ng >/dev/null || { echo "espeak-ng missing: apt-get install espeak-ng" >&2; exit 1; }
 mkdir -p "$RUN"
 if [ ! -f "$RUN/encoder.pt" ]; then
-  $PY -m s2m_export pretrain-encoder --talkshow "$DATA" --espeak 1200 --steps 300 --batch 32 \
+  $PY -m s2m_export pretrain-encoder --talkshow "$DATA" --espeak 1200 --steps 600 --batch 32 \
       --lr 2e-3 --seed 0 -o "$RUN/encoder.pt"
 fi
 if [ ! -f "$RUN/model.safetensors" ]; then

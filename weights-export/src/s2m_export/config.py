@@ -166,6 +166,11 @@ class ModelConfig:
     def to_json_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"format_version": FORMAT_VERSION}
         out.update(dataclasses.asdict(self))
+        # `metrics` and `commit` (trained models only) are omitted when empty, so random and
+        # converted files keep their earlier bytes (the fixtures compare byte for byte).
+        for k in ("metrics", "commit"):
+            if not out["provenance"][k]:
+                del out["provenance"][k]
         return out
 
     @staticmethod

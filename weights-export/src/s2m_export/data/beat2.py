@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import audio as audio_io
-from .clip import FPS, Clip, DataError, check_motion, fit_audio
+from .clip import FPS, Clip, DataError, check_motion, fit_audio, to_16k
 
 JOINTS = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21] + list(range(25, 55))
 COLUMNS = np.array([3 * j + c for j in JOINTS for c in range(3)])
@@ -65,7 +65,7 @@ def load_clip(npz: str | Path, wav: str | Path, speaker: str) -> Clip:
     except (OSError, ValueError, EOFError, RuntimeError) as exc:
         # RuntimeError: the standard `wave` module's answer to a corrupt chunk size.
         raise DataError(f"{wav}: {str(exc) or f'damaged WAV ({type(exc).__name__})'}") from exc
-    a16 = audio_io.resample_to_16k(samples, rate)
+    a16 = to_16k(samples, rate, str(wav))
     return Clip(speaker=speaker, name=Path(npz).stem, audio=fit_audio(a16, motion.shape[0], str(wav)),
                 motion=motion, source=str(npz))
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .. import audio as audio_io
 
 FPS = 30
 SAMPLE_RATE = 16000
@@ -53,6 +56,37 @@ def check_motion(motion: np.ndarray, path: str) -> np.ndarray:
         bad = np.argwhere(~np.isfinite(motion))[0]
         raise DataError(f"{path}: non-finite motion value at frame {bad[0]}, column {bad[1]}")
     return np.ascontiguousarray(motion, dtype=np.float32)
+
+
+# Largest resampling kernel (all phases, in coefficients) a loader lets torchaudio build: 2^24,
+# as the Rust resampler's MAX_KERNEL_COEFFS. torchaudio's sinc kernel is [n, 2 width + o] for
+# g = gcd(rate, 16000), o = rate/g, n = 16000/g: 22.05/44.1/48 kHz need < 300k coefficients,
+# but a header damaged to 16001 Hz asks for 2.6e8 (several GiB of temporaries).
+MAX_RESAMPLE_KERNEL = 1 << 24
+MAX_SAMPLES_16K = 1 << 28  # the Rust resampler's MAX_OUTPUT_SAMPLES (about 4.7 h)
+
+
+def resample_kernel_size(rate: int) -> int:
+    g = math.gcd(rate, SAMPLE_RATE)
+    o, n = rate // g, SAMPLE_RATE // g
+    width = math.ceil(6 * o / (min(o, n) * 0.99))
+    return n * (2 * width + o)
+
+
+def to_16k(samples: np.ndarray, rate: int, path: str) -> np.ndarray:
+    """Resample decoded WAV samples to 16 kHz (torchaudio), refusing a rate whose kernel would
+    exceed MAX_RESAMPLE_KERNEL, or an output over MAX_SAMPLES_16K, before anything is
+    allocated."""
+    if rate <= 0:
+        raise DataError(f"{path}: sample rate {rate} Hz")
+    if len(samples) * SAMPLE_RATE // rate > MAX_SAMPLES_16K:
+        raise DataError(f"{path}: {len(samples)} samples at {rate} Hz resample to more than "
+                        f"{MAX_SAMPLES_16K} samples at 16 kHz")
+    if rate != SAMPLE_RATE and resample_kernel_size(rate) > MAX_RESAMPLE_KERNEL:
+        raise DataError(f"{path}: sample rate {rate} Hz needs a resampling kernel of "
+                        f"{resample_kernel_size(rate)} coefficients (limit {MAX_RESAMPLE_KERNEL}); "
+                        "convert the file to 16 kHz first")
+    return audio_io.resample_to_16k(samples, rate)
 
 
 def fit_audio(audio: np.ndarray, frames: int, path: str, tolerance_s: float = 0.5) -> np.ndarray:

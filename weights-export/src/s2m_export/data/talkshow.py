@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import audio as audio_io
 from . import safe_pickle
-from .clip import Clip, DataError, check_motion, fit_audio
+from .clip import Clip, DataError, check_motion, fit_audio, to_16k
 
 BODY_JOINTS = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
 BODY_COLUMNS = np.array([3 * (j - 1) + c for j in BODY_JOINTS for c in range(3)])
@@ -101,7 +101,7 @@ def load_clip(pkl: str | Path, wav: str | Path, hands: tuple[np.ndarray, np.ndar
     except (OSError, ValueError, EOFError, RuntimeError) as exc:
         # RuntimeError: the standard `wave` module's answer to a corrupt chunk size.
         raise DataError(f"{wav}: {str(exc) or f'damaged WAV ({type(exc).__name__})'}") from exc
-    a16 = audio_io.resample_to_16k(samples, rate)
+    a16 = to_16k(samples, rate, str(wav))
     a16 = fit_audio(a16, motion.shape[0], str(wav))
     return Clip(speaker=speaker or pkl.parent.parent.name, name=pkl.stem, audio=a16,
                 motion=motion, source=str(pkl))

@@ -22,7 +22,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -247,8 +246,8 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.lerp_(pm, 1 - tc.ema)
         step += 1
-        run_mse += float(mse)
-        run_vel += float(vel)
+        run_mse += float(mse.detach())
+        run_vel += float(vel.detach())
         n_run += 1
         if step % tc.log_every == 0 or step == tc.steps:
             history.append({"step": step, "mse": run_mse / n_run, "vel": run_vel / n_run,
@@ -256,10 +255,11 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
                             "minutes": (time.time() - t0) / 60})
             run_mse = run_vel = 0.0
             n_run = 0
-        prog.update(step, loss=float(loss), mse=float(mse), lr=lr)
-        out_of_time = tc.max_minutes and (time.time() - t0) / 60 > tc.max_minutes
-        if out_of_time and world > 1:
-            flag = torch.tensor([1.0 if out_of_time else 0.0])
+        prog.update(step, loss=float(loss.detach()), mse=float(mse.detach()), lr=lr)
+        out_of_time = bool(tc.max_minutes) and (time.time() - t0) / 60 > tc.max_minutes
+        if tc.max_minutes and world > 1:
+            # Every rank joins this all-reduce every step, so all stop at the same step.
+            flag = torch.tensor([1.0 if out_of_time else 0.0], device=device)
             dist.all_reduce(flag)
             out_of_time = bool(flag.item())
         if rank == 0 and (step % tc.checkpoint_every == 0 or step == tc.steps or out_of_time):

@@ -76,12 +76,13 @@ def cmd_pretrain_encoder(a) -> int:
     return 0
 
 
-def _encoder(a, cfg_name: str):
+def _encoder(a, cfg_name: str, seed: int):
     if a.encoder == "random":
         # For toy runs: a randomly initialised (frozen) encoder with unit gcmvn.
         cfg = encoder_config(cfg_name)
         enc = ECAPA_TDNN(cfg)
-        randomize_(enc, torch.Generator().manual_seed(a.seed))
+        # `seed`, not `a.seed`: the train flags default to None (the preset's value wins).
+        randomize_(enc, torch.Generator().manual_seed(seed))
         enc.eval()
         return enc, torch.full((80,), 10.0), torch.full((80,), 3.0), {"encoder": "random"}, cfg
     enc, gm, gs, report = prosody.load_encoder(a.encoder)
@@ -100,7 +101,7 @@ def cmd_train(a) -> int:
     train, val = win.split(clips)
     log(f"train: {[c.speaker + '/' + c.name for c in train]}")
     log(f"validation: {[c.speaker + '/' + c.name for c in val]}")
-    enc, gm, gs, enc_report, enc_cfg = _encoder(a, tc.model_preset)
+    enc, gm, gs, enc_report, enc_cfg = _encoder(a, tc.model_preset, tc.seed)
     for p in enc.parameters():
         p.requires_grad_(False)
     lengths = [int(x) for x in tc.lengths.split(",")]
@@ -184,9 +185,59 @@ def add_parsers(sub) -> None:
             t.add_argument(flag, dest=f.name, type=typ, default=None,
                            help=f"(default {f.default})")
     t.set_defaults(fn=cmd_train)
+    add_finalize_parser(sub)
 
 
 def argparse_suppress():
     import argparse
 
     return argparse.SUPPRESS
+
+
+def metrics_summary(res: dict) -> str:
+    """One line for `provenance.metrics` (shown by `s2m info`) from an evaluate result."""
+    s = res["summary"]
+    v = list(res["validation"].values())
+
+    def ratio(p):
+        return sum(r["generated"][p]["speed"] / r["real"][p]["speed"] for r in v) / len(v)
+
+    ac = {p: sum(r["generated"][p]["autocorr5"] for r in v) / len(v) for p in ("body", "hands")}
+    ec = res["config"]
+    return (f"validation clips, {ec['sampler']}-{ec['steps']}, CFG {ec['guidance']}: "
+            f"FGD {s['FGD']:.2f} (own autoencoder, not comparable to published FGD), "
+            f"Var {s['Var']:.4f}, MaxV {s['MaxV']:.3f} (real {s['MaxV_real']:.3f}), "
+            f"speed gen/real body {ratio('body'):.2f} hands {ratio('hands'):.2f}, "
+            f"lag-5 autocorr body {ac['body']:.2f} hands {ac['hands']:.2f}, "
+            f"beat align {s['beat_align']:.3f} (real {s['beat_align_real']:.3f})")
+
+
+def cmd_finalize(a) -> int:
+    """Copy a trained model with its evaluation summary and final provenance into place."""
+    from ..export import load
+
+    model = load(a.model)
+    res = json.loads(Path(a.metrics).read_text())
+    p = model.cfg.provenance
+    p.metrics = metrics_summary(res)
+    if a.command_line:
+        p.command = a.command_line
+    if a.data_description:
+        p.data = a.data_description
+    out = Path(a.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    save(model, tmp)
+    os.replace(tmp, out)
+    print(f"wrote {out}\nmetrics: {p.metrics}")
+    return 0
+
+
+def add_finalize_parser(sub) -> None:
+    f = sub.add_parser("finalize", help="stamp a trained model with its metrics and provenance")
+    f.add_argument("model")
+    f.add_argument("--metrics", required=True, help="metrics.json from evaluate")
+    f.add_argument("--command-line", default=None, help="the training command to record")
+    f.add_argument("--data-description", default=None)
+    f.add_argument("-o", "--output", required=True)
+    f.set_defaults(fn=cmd_finalize)

@@ -1,0 +1,367 @@
+"""Denoiser training: SPEC §5 loss semantics, MDM's positional-encoding dropout, window
+preparation, and the toy preset end to end (train, resume, 2-process DDP on gloo, export, and
+the Rust CLI generating from the export).
+
+The end-to-end runs use small BEAT2-format files this module writes (3 s of amplitude-modulated
+noise each), so they need no shared data. Each run is a subprocess with one torch thread.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from s2m_export import audio, diffusion, export
+from s2m_export.config import SMPLX_JOINTS, preset
+from s2m_export.data.clip import Clip
+from s2m_export.data import windows as win
+from s2m_export.ecapa_tdnn import ECAPA_TDNN
+from s2m_export.mdm import MDM, guided
+from s2m_export.train import denoiser as dn
+
+from conftest import ROOT, need
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+FPS, SR = 30, 16000
+CLIPS = ["2_scott_0_1_1", "2_scott_0_2_2", "4_lawrence_0_1_1"]  # 3 s each: all train (< 5 s)
+TIMEOUT = 240  # seconds per subprocess: a toy run takes ~5 s (DDP ~10 s) on a free core
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    r = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True,
+                       timeout=TIMEOUT, check=False)
+    assert r.returncode == 0, f"{' '.join(args)}\nrc {r.returncode}\n{r.stdout}\n{r.stderr[-4000:]}"
+    return r
+
+
+def _train_cmd(data: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "s2m_export", "train", "--beat2", str(data), "--preset", "toy",
+            "--encoder", "random", "--out", str(out), "--threads", "1", *extra]
+
+
+def _speechlike(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Noise under a 4 Hz syllable envelope with a 130 Hz voiced buzz: loud and quiet spans."""
+    t = np.arange(n) / SR
+    env = np.clip(np.sin(2 * np.pi * 4 * t + rng.uniform(0, 6)), 0, None) ** 2
+    buzz = np.sign(np.sin(2 * np.pi * 130 * t)) * 0.3
+    return (0.3 * env * (buzz + 0.5 * rng.standard_normal(n).clip(-3, 3) / 3)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def beat2_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("beat2")
+    (root / "smplxflame_30").mkdir()
+    (root / "wave16k").mkdir()
+    rng = np.random.default_rng(0)
+    for name in CLIPS:
+        frames = 90
+        # smooth random-walk joint angles around 0 (std well above the 0.01 rad floor)
+        poses = (0.02 * np.cumsum(rng.standard_normal((frames, 165)), axis=0)).astype(np.float32)
+        np.savez(root / "smplxflame_30" / f"{name}.npz", poses=poses,
+                 trans=np.zeros((frames, 3), np.float32), betas=np.zeros(300, np.float32),
+                 mocap_frame_rate=np.array(30))
+        audio.write_wav(root / "wave16k" / f"{name}.wav", _speechlike(frames * SR // FPS, rng), SR)
+    return root
+
+
+@pytest.fixture(scope="module")
+def toy_run(beat2_dir, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("toy") / "run"
+    _run(_train_cmd(beat2_dir, out), cwd=SRC.parent)
+    return out
+
+
+def _ck(path: Path) -> dict:
+    return torch.load(str(path), map_location="cpu", weights_only=False)
+
+
+# ------------------------------------------------------------------------------ end to end
+
+
+def test_toy_train_outputs(toy_run, beat2_dir):
+    for f in ("model.safetensors", "checkpoint.pt", "loss.png", "train_report.json"):
+        assert (toy_run / f).is_file(), f
+    assert (toy_run / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ck = _ck(toy_run / "checkpoint.pt")
+    assert ck["step"] == 4 and [h["step"] for h in ck["history"]] == [1, 2, 3, 4]
+    assert all(np.isfinite(h["loss"]) and h["loss"] > 0 for h in ck["history"])
+    assert ck["train_config"]["steps"] == 4 and ck["train_config"]["model_preset"] == "tiny"
+
+    m = export.load(toy_run / "model.safetensors")  # the strict loader
+    assert m.cfg.preset == "tiny"
+    # toy preset lengths "16,32": max_frames is the longest window
+    assert m.cfg.motion.max_frames == 32 and m.cfg.denoiser.max_len >= 33
+    assert "3 training clips" in m.cfg.provenance.data and m.cfg.provenance.seed == 0
+    # the export is the EMA denoiser of the last checkpoint, bit for bit
+    sd = m.denoiser.state_dict()
+    assert sd.keys() == ck["ema"].keys()
+    for k, v in ck["ema"].items():
+        assert torch.equal(sd[k], v.float()), k
+    assert not all(torch.equal(ck["ema"][k], ck["model"][k]) for k in ck["ema"])  # EMA != raw
+    # motion statistics: per-column mean/std of all training frames, recomputed from the npz
+    # files with the SPEC §6 joint list (rtol 1e-5: float64 -> float32)
+    cols = [3 * j + c for j in SMPLX_JOINTS for c in range(3)]
+    allm = np.concatenate([np.load(beat2_dir / "smplxflame_30" / f"{n}.npz")["poses"][:, cols]
+                           for n in CLIPS]).astype(np.float64)
+    np.testing.assert_allclose(m.motion_mean.numpy(), allm.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(m.motion_std.numpy(), np.maximum(allm.std(0), 0.01), rtol=1e-5)
+
+
+def test_toy_resume(toy_run, beat2_dir, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(toy_run, out)
+    before = _ck(out / "checkpoint.pt")
+    r = _run(_train_cmd(beat2_dir, out, "--resume", str(out / "checkpoint.pt"), "--steps", "6"),
+             cwd=SRC.parent)
+    assert "at step 4" in r.stderr and "after 6 steps" in r.stdout
+    ck = _ck(out / "checkpoint.pt")
+    assert ck["step"] == 6 and [h["step"] for h in ck["history"]] == [1, 2, 3, 4, 5, 6]
+    assert ck["history"][:4] == before["history"]  # the first four entries carried over
+    # AdamW continued (its per-parameter step count is 6, not 2)
+    assert {float(s["step"]) for s in ck["opt"]["state"].values()} == {6.0}
+    assert not torch.equal(ck["ema"]["output_process.poseFinal.weight"],
+                           before["ema"]["output_process.poseFinal.weight"])
+    assert export.load(out / "model.safetensors").cfg.motion.max_frames == 32
+
+
+def test_toy_ddp_two_processes(beat2_dir, tmp_path):
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+           "-m", "s2m_export", "train", "--beat2", str(beat2_dir), "--preset", "toy",
+           "--encoder", "random", "--out", str(out), "--threads", "1"]
+    _run(cmd, cwd=SRC.parent)
+    m = export.load(out / "model.safetensors")
+    report = json.loads((out / "train_report.json").read_text())
+    assert report["world"] == 2 and report["steps"] == 4
+    assert _ck(out / "checkpoint.pt")["step"] == 4
+    assert m.cfg.motion.max_frames == 32
+
+
+def _cli_binary() -> Path | None:
+    target = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
+    found = [p for p in (target / "release" / "s2m", target / "debug" / "s2m") if p.is_file()]
+    return max(found, key=lambda p: p.stat().st_mtime) if found else None
+
+
+def _reference_generate(model_path: Path, wav: Path, steps: int, seed: int) -> np.ndarray:
+    """The PyTorch reference of `s2m generate --sampler ddim --steps N --seed S` (eta 0, the
+    model's guidance): WAV -> fbank -> gcmvn -> encoder -> guided DDIM on portable noise."""
+    m = export.load(model_path)
+    x, sr = audio.read_wav(wav)
+    fb = audio.frontend(x, sr)
+    with torch.no_grad():
+        e = m.prosody_encoder(audio.gcmvn(fb, m.gcmvn_mean, m.gcmvn_std).unsqueeze(0))
+    frames = len(x) * FPS // sr
+    sched = diffusion.Schedule.make(f"ddim{steps}")
+    nz = diffusion.portable_sample_noise(seed, sched.num_steps, frames, 129)
+    g = m.cfg.diffusion.guidance_scale
+    x0 = diffusion.sample(lambda xt, t: guided(m.denoiser, xt, t, e, g), sched, nz, "ddim", 0.0)
+    return (x0 * m.motion_std + m.motion_mean).numpy()
+
+
+def test_rust_cli_generates_from_toy_export(toy_run, tmp_path):
+    exe = _cli_binary()
+    target = os.environ.get("CARGO_TARGET_DIR", ROOT / "target")
+    need(exe is not None, f"no s2m binary in {target}/{{release,debug}} "
+         "(cargo build --release -p s2m-cli)", env="S2M_REQUIRE_CLI")
+    wav = tmp_path / "one_second.wav"
+    audio.write_wav(wav, _speechlike(SR, np.random.default_rng(5)), SR)  # 30 frames <= 32
+    out = tmp_path / "x.npy"
+    model = toy_run / "model.safetensors"
+    r = subprocess.run([str(exe), "generate", str(wav), "--model", str(model), "-o", str(out),
+                        "--sampler", "ddim", "--steps", "4", "--device", "cpu"],
+                       capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    assert r.returncode == 0, r.stderr
+    x = np.load(out)
+    assert x.shape == (30, 129) and x.dtype == np.float32 and np.isfinite(x).all()
+    ref = _reference_generate(model, wav, steps=4, seed=0)
+    # rel L2 <= 1e-4: SPEC §9's CLI round-trip bar (the Rust CLI's own tests measure ~1e-6)
+    assert np.linalg.norm(x - ref) / np.linalg.norm(ref) <= 1e-4
+    # 2 s = 60 frames is over the toy model's 32: exit 1 naming the file, nothing written
+    long = tmp_path / "two_seconds.wav"
+    audio.write_wav(long, np.zeros(2 * SR), SR)
+    r = subprocess.run([str(exe), "generate", str(long), "--model", str(model), "-o",
+                        str(tmp_path / "y.npy"), "--device", "cpu"],
+                       capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    assert r.returncode == 1 and str(long) in r.stderr and not (tmp_path / "y.npy").exists()
+
+
+# ------------------------------------------------------------------------ loss semantics
+
+
+def test_velocity_loss_matches_formula():
+    g = torch.Generator().manual_seed(0)
+    p = torch.randn(3, 7, 129, generator=g)
+    t = torch.randn(3, 7, 129, generator=g)
+    pn, tn = p.double().numpy(), t.double().numpy()
+    # SPEC §5: mean over b, n < N-1 and all 129 features of ((p[n+1]-p[n]) - (t[n+1]-t[n]))^2
+    total = 0.0
+    for b in range(3):
+        for n in range(6):
+            total += float((((pn[b, n + 1] - pn[b, n]) - (tn[b, n + 1] - tn[b, n])) ** 2).sum())
+    want = total / (3 * 6 * 129)
+    got = float(dn.velocity_loss(p, t))
+    assert abs(got - want) <= 1e-6 * want  # rel 1e-6: float32 vs this float64 sum
+    # a per-feature constant offset has no velocity: loss 0 (abs 1e-10)
+    assert float(dn.velocity_loss(p, p + torch.randn(1, 1, 129, generator=g))) < 1e-10
+
+
+def _tiny_mdm(dropout: float = 0.0) -> MDM:
+    d = preset("tiny").denoiser
+    d.dropout = dropout
+    torch.manual_seed(0)
+    return MDM(d)
+
+
+class _Spy(nn.Module):
+    def __init__(self, m: nn.Module):
+        super().__init__()
+        self.m = m
+        self.calls: list[tuple] = []
+
+    def forward(self, x, t, e, uncond=False):
+        out = self.m(x, t, e, uncond=uncond)
+        self.calls.append((x, t, e, uncond, out))
+        return out
+
+
+def _alphas_cumprod(steps: int = 1000, s: float = 0.008) -> np.ndarray:
+    # Nichol & Dhariwal cosine schedule, betas clipped at 0.999 (SPEC §4), written out here
+    f = np.cos(((np.arange(steps + 1) / steps) + s) / (1 + s) * np.pi / 2) ** 2
+    return np.cumprod(1 - np.minimum(1 - f[1:] / f[:-1], 0.999))
+
+
+@pytest.mark.parametrize("drop", [1.0, 0.0, 0.5])
+def test_losses_semantics(monkeypatch, drop):
+    model = _tiny_mdm().eval()
+    spy = _Spy(model)
+    seen = {}
+    real_q = dn.q_sample
+
+    def q_spy(sched, x0, t, eps):
+        seen.update(t=t, eps=eps)
+        return real_q(sched, x0, t, eps)
+
+    monkeypatch.setattr(dn, "q_sample", q_spy)
+    g = torch.Generator().manual_seed(1)
+    b = 64 if drop == 0.5 else 8
+    x0 = 3.0 + 0.1 * torch.randn(b, 16, 129, generator=g)
+    e = torch.randn(b, 16, generator=g)
+    tc = dn.TrainConfig(cond_drop_prob=drop)
+    sched = diffusion.Schedule.make("")
+    mse, vel = dn.losses(spy, sched, x0, e, tc, torch.Generator().manual_seed(2))
+    ((x_t, t, e_in, uncond, x0_hat),) = spy.calls
+    mse, vel, x0_hat = mse.detach(), vel.detach(), x0_hat.detach()
+    # t ~ U[0, 1000) integers; x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps (abs 1e-5, float32)
+    assert t.dtype == torch.int64 and 0 <= int(t.min()) and int(t.max()) < 1000
+    assert torch.equal(t, seen["t"])
+    ac = torch.from_numpy(_alphas_cumprod()[t.numpy()]).float().view(-1, 1, 1)
+    want = ac.sqrt() * x0 + (1 - ac).sqrt() * seen["eps"]
+    torch.testing.assert_close(x_t, want, rtol=0, atol=1e-5)
+    eps = seen["eps"]
+    assert abs(float(eps.mean())) < 0.05 and abs(float(eps.std()) - 1) < 0.05  # N(0, 1) draws
+    # the losses are these two means of this model output, exactly as written in SPEC §5
+    assert float(mse) == pytest.approx(float((x0_hat - x0).pow(2).mean()), rel=1e-6)
+    assert float(vel) == pytest.approx(float(dn.velocity_loss(x0_hat, x0)), rel=1e-6)
+    with torch.no_grad():
+        null = model(x_t, t, e, uncond=True)
+        cond = model(x_t, t, e, uncond=False)
+    assert uncond.shape == (b,)
+    if drop == 1.0:  # every sample dropped: the model's own unconditional pass, exactly
+        assert bool(uncond.all())
+        assert torch.equal(x0_hat, null)
+        assert torch.equal(null, model(x_t, t, torch.zeros_like(e), uncond=False).detach())
+    elif drop == 0.0:
+        assert not bool(uncond.any()) and torch.equal(x0_hat, cond)
+        assert not torch.allclose(cond, null)  # the condition does change the output
+    else:
+        assert 0.3 < float(uncond.float().mean()) < 0.7  # p = 0.5 per sample (64 draws)
+        u = uncond.bool()
+        torch.testing.assert_close(x0_hat[u], null[u], rtol=0, atol=1e-6)
+        torch.testing.assert_close(x0_hat[~u], cond[~u], rtol=0, atol=1e-6)
+
+
+def test_mdm_dropout_after_positional_encoding():
+    m = _tiny_mdm(dropout=0.5)
+    assert isinstance(m.pe_dropout, nn.Dropout) and m.pe_dropout.p == 0.5
+    assert _tiny_mdm(0.0).pe_dropout.p == 0.0
+    seen = []
+    m.pe_dropout.register_forward_hook(lambda mod, inp, out: seen.append((inp[0], out)))
+    g = torch.Generator().manual_seed(3)
+    x, e = torch.randn(2, 10, 129, generator=g), torch.randn(2, 16, generator=g)
+    t = torch.tensor([5, 700])
+    # the sum the dropout must see: [cond token; input frames] + pe[0..N]
+    with torch.no_grad():
+        token = m.embed_timestep(m.pe[t]) + m.embed_prosody(e)
+        seq = torch.cat([token.unsqueeze(1), m.input_process(x)], dim=1).transpose(0, 1)
+        want = seq + m.pe[:11].unsqueeze(1)
+    m.train()
+    with torch.no_grad():
+        a, b = m(x, t, e), m(x, t, e)
+    assert not torch.equal(a, b)  # train mode: dropout draws differ between calls
+    inp, out = seen[0]
+    torch.testing.assert_close(inp, want, rtol=0, atol=1e-6)  # input is the pe sum (abs 1e-6)
+    kept = out != 0
+    # inverted dropout on that sum: zeros, or the sum scaled by 1/(1-p) = 2 (rel 1e-6)
+    torch.testing.assert_close(out[kept], 2 * inp[kept], rtol=1e-6, atol=0)
+    assert 0.4 < 1 - float(kept.float().mean()) < 0.6  # about half zeroed (704 values)
+    m.eval()
+    seen.clear()
+    with torch.no_grad():
+        c, d = m(x, t, e), m(x, t, e)
+    assert torch.equal(c, d) and torch.equal(seen[0][0], seen[0][1])  # eval: identity
+
+
+# ------------------------------------------------------------------------------ prepare
+
+
+def test_prepare_buckets_normalise_and_mirror():
+    rng = np.random.default_rng(0)
+    clips = [Clip("a", "a1", _speechlike(40 * SR // FPS, rng),
+                  rng.standard_normal((40, 129)).astype(np.float32), "mem"),
+             Clip("b", "b1", _speechlike(20 * SR // FPS, rng),
+                  rng.standard_normal((20, 129)).astype(np.float32), "mem")]
+    cfg = preset("tiny").prosody_encoder
+    torch.manual_seed(0)
+    enc = ECAPA_TDNN(cfg).eval()
+    gm, gs = torch.full((80,), 10.0), torch.full((80,), 3.0)
+    tc = dn.TrainConfig(lengths="16,32,64", stride=8, mirror=True)
+    p = dn.prepare(clips, enc, gm, gs, tc, log=lambda *_: None)
+    mean, std = win.stats(clips)
+    np.testing.assert_array_equal(p.motion_mean, mean)
+    assert sorted(p.buckets) == [16, 32]  # no clip holds 64 frames: that bucket is left out
+    n16 = len(win.windows(clips, 16, 8))  # 4 + 1
+    xs, es = p.buckets[16]
+    assert xs.shape == (2 * n16, 16, 129) and es.shape == (2 * n16, cfg.embed_dim)
+    assert p.n_windows == 2 * n16 + 2 * len(win.windows(clips, 32, 8))
+    # window 1 of clip a starts at frame 8: itself, then its mirror, both normalised (abs 1e-6)
+    m = clips[0].motion[8:24]
+    np.testing.assert_allclose(xs[2].numpy(), (m - mean) / std, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(xs[3].numpy(), (dn.mirror(m) - mean) / std, rtol=0, atol=1e-6)
+    # both carry the frozen encoder's embedding of that window's audio
+    e = dn.embed(enc, gm, gs, clips[0].audio_span(8, 16))
+    assert torch.equal(es[2], es[3]) and torch.allclose(es[2], e, rtol=0, atol=1e-6)
+    assert not torch.allclose(es[0], es[2])
+    with pytest.raises(ValueError, match="no training windows"):
+        dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="64"), log=lambda *_: None)
+
+
+def test_toy_preset_shape():
+    tc = dn.TrainConfig(**dn.PRESETS["toy"])
+    assert max(int(x) for x in tc.lengths.split(",")) == 32 and tc.model_preset == "tiny"
+    d = dn.denoiser_config(tc, prosody_dim=16, max_frames=32)
+    assert d.max_len >= 33 and d.prosody_dim == 16
