@@ -40,7 +40,7 @@ step "formatting"
 cargo fmt --all --check
 
 step "CLI build (the Python tests run the s2m binary on a trained toy model)"
-cargo build --release -p s2m-cli
+cargo build -p s2m-cli  # debug: the same build `cargo test` reuses below
 
 step "python reference, data and training tests"
 # Required, not skipped: the real clips in ../shared/data, espeak-ng and the s2m binary.

@@ -365,3 +365,20 @@ def test_toy_preset_shape():
     assert max(int(x) for x in tc.lengths.split(",")) == 32 and tc.model_preset == "tiny"
     d = dn.denoiser_config(tc, prosody_dim=16, max_frames=32)
     assert d.max_len >= 33 and d.prosody_dim == 16
+
+
+def test_train_with_a_model_files_encoder(beat2_dir, tmp_path):
+    """`--encoder FILE.safetensors` freezes that file's encoder and gcmvn (the path for
+    SeamlessExpressive's converted encoder); the export carries them bit for bit."""
+    from s2m_export.export import load
+
+    fixture = SRC.parents[1] / "tests" / "fixtures" / "model_tiny.safetensors"
+    out = tmp_path / "run"
+    cmd = _train_cmd(beat2_dir, out)
+    cmd[cmd.index("--encoder") + 1] = str(fixture)
+    _run(cmd, cwd=SRC.parent)
+    got, ref = load(out / "model.safetensors"), load(fixture)
+    # Exact equality (max abs 0): the encoder is frozen and copied, never trained.
+    for k, v in ref.prosody_encoder.state_dict().items():
+        assert torch.equal(got.prosody_encoder.state_dict()[k], v), k
+    assert torch.equal(got.gcmvn_mean, ref.gcmvn_mean) and torch.equal(got.gcmvn_std, ref.gcmvn_std)

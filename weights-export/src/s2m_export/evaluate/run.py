@@ -68,8 +68,9 @@ def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfi
              seed: int) -> np.ndarray:
     """K samples [K, frames, 129] in radians. `e=None`: the null condition (prosody zeroed,
     i.e. the unconditional model alone)."""
+    dc = model.cfg.diffusion
     sched = Schedule.make(f"ddim{ec.steps}" if ec.sampler == "ddim" else str(ec.steps),
-                          steps=model.cfg.diffusion.steps)
+                          steps=dc.steps, s=dc.cosine_s, max_beta=dc.max_beta)
     k = ec.samples
     g = torch.Generator().manual_seed(seed)
     noise = torch.randn((k, sched.num_steps + 1, frames, model.cfg.motion.dim), generator=g)

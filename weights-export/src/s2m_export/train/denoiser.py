@@ -207,7 +207,7 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     history: list[dict] = []
     step = 0
     if resume:
-        ck = torch.load(str(resume), map_location="cpu", weights_only=False)
+        ck = torch.load(str(resume), map_location="cpu", weights_only=True)
         model.load_state_dict(ck["model"])
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["opt"])
@@ -217,7 +217,8 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     if world > 1:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
-    sched = Schedule.make("", steps=1000 if cfg_diffusion is None else cfg_diffusion.steps)
+    dc = cfg_diffusion if cfg_diffusion is not None else preset(tc.model_preset).diffusion
+    sched = Schedule.make("", steps=dc.steps, s=dc.cosine_s, max_beta=dc.max_beta)
     gen = torch.Generator().manual_seed(tc.seed * 1000 + rank + 7919 * step)
     lengths = sorted(prepared.buckets)
     per_rank_tokens = max(1, tc.tokens // world)

@@ -85,6 +85,18 @@ def _encoder(a, cfg_name: str, seed: int):
         randomize_(enc, torch.Generator().manual_seed(seed))
         enc.eval()
         return enc, torch.full((80,), 10.0), torch.full((80,), 3.0), {"encoder": "random"}, cfg
+    if str(a.encoder).endswith(".safetensors"):
+        # An encoder-only file from `convert-seamless --encoder-only` (SeamlessExpressive's
+        # pretrained encoder and gcmvn: the paper's setup), or a full s2m model file.
+        from ..convert_seamless import load_encoder as load_seamless
+        from ..export import load as load_model
+
+        try:
+            enc, gm, gs = load_seamless(a.encoder)
+        except ValueError:
+            m = load_model(a.encoder)
+            enc, gm, gs = m.prosody_encoder, m.gcmvn_mean, m.gcmvn_std
+        return enc, gm, gs, {"encoder": str(a.encoder)}, enc.cfg
     enc, gm, gs, report = prosody.load_encoder(a.encoder)
     return enc, gm, gs, report, enc.cfg
 
@@ -169,7 +181,9 @@ def add_parsers(sub) -> None:
     t.add_argument("--preset", default=None, choices=sorted(dn.PRESETS),
                    help="training preset (paper, cpu-demo, toy); flags override its values")
     t.add_argument("--encoder", required=True,
-                   help="prosody encoder checkpoint from pretrain-encoder, or `random`")
+                   help="the frozen prosody encoder: a checkpoint from pretrain-encoder (.pt), an "
+                        "encoder-only file from `convert-seamless --encoder-only` or a model file "
+                        "(.safetensors), or `random` (toy runs)")
     t.add_argument("--out", required=True, help="run folder: checkpoint.pt, loss.png, model")
     t.add_argument("--resume", default=None, help="checkpoint.pt to continue from")
     t.add_argument("--licence", default=None)
