@@ -31,7 +31,7 @@ for lv in 0.5 0; do
     d="$OUT/eval-vel$lv-g$g"
     [ -f "$d/metrics.json" ] && continue
     $PY -m s2m_export evaluate --model "$OUT/vel$lv-$STEPS/model.safetensors" --talkshow "$DATA" \
-        --guidance "$g" --samples 8 --out "$d" > "$d.log" 2>&1
+        --guidance "$g" --samples 8 --threads 1 --out "$d" > "$d.log" 2>&1
   done
 done
 mkdir -p weights-export/results/ablation

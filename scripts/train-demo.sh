@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Train the bundled demo model from the real TalkSHOW clips in ../shared/data (README
 # "Training"): prosody encoder pretraining (espeak-ng + the clips' speech, resemblyzer teacher),
-# denoiser training (preset cpu-demo, about an hour on 2 CPU cores), evaluation, and the copy
-# to assets/models/. Run after scripts/test.sh has made .venv. Stages can be skipped when their
-# outputs exist (delete runs/demo to start over).
+# denoiser training (preset cpu-demo, about 45 minutes on 2 idle CPU cores). Then
+# scripts/evaluate-demo.sh evaluates it and installs it as assets/models/s2m-demo.safetensors.
+# Run after scripts/test.sh has made .venv. Finished stages are skipped (delete runs/demo to
+# start over).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${S2M_DATA:-../shared/data/talkshow-clips}
@@ -16,7 +17,11 @@ if [ ! -f "$RUN/encoder.pt" ]; then
   $PY -m s2m_export pretrain-encoder --talkshow "$DATA" --espeak 1200 --steps 600 --batch 32 \
       --lr 2e-3 --seed 0 -o "$RUN/encoder.pt"
 fi
-if [ ! -f "$RUN/model.safetensors" ]; then
+# The committed model: 6000 steps (~30 min on 2 idle cores), then resumed to 9000 (constant
+# learning rate after warm-up, so the resume only changes the random stream).
+if [ ! -f "$RUN/checkpoint.pt" ]; then
   $PY -m s2m_export train --talkshow "$DATA" --preset cpu-demo --encoder "$RUN/encoder.pt" \
-      --max-minutes 65 --out "$RUN" ${RESUME:+--resume "$RUN/checkpoint.pt"}
+      --steps 6000 --out "$RUN"
 fi
+$PY -m s2m_export train --talkshow "$DATA" --preset cpu-demo --encoder "$RUN/encoder.pt" \
+    --steps 9000 --resume "$RUN/checkpoint.pt" --out "$RUN"

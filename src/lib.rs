@@ -12,6 +12,9 @@
 //! # Ok(()) }
 //! ```
 //!
+//! With the default `bundled-model` feature a small demo model is compiled in:
+//! [`bundled_model`] loads it, no file needed.
+//!
 //! `s2m-core` is the CPU reference path (re-exported as [`core`]), `s2m-gpu` the wgpu path
 //! ([`gpu`]). The prosody encoder always runs on the CPU (once per clip); the device choice
 //! decides where the guided diffusion loop runs.
@@ -30,10 +33,37 @@ pub enum Error {
     Core(#[from] s2m_core::Error),
     #[error(transparent)]
     Gpu(#[from] s2m_gpu::Error),
+    /// [`bundled_model`] in a build without the `bundled-model` feature.
+    #[error("no bundled model: this build of s2m was compiled without the `bundled-model` feature; load a model file")]
+    NoBundledModel,
 }
 
 /// `Result` with [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// What the bundled model is called: its [`Model::path`] and the file name in error messages.
+pub const BUNDLED_MODEL_NAME: &str = "<bundled s2m-demo>";
+
+/// The model file compiled in by the `bundled-model` feature.
+#[cfg(feature = "bundled-model")]
+static BUNDLED_MODEL_BYTES: &[u8] = include_bytes!("../assets/models/s2m-demo.safetensors");
+
+/// Whether this build has a bundled model (the `bundled-model` feature, on by default).
+pub const HAS_BUNDLED_MODEL: bool = cfg!(feature = "bundled-model");
+
+/// Load the demo model compiled into this build (`assets/models/s2m-demo.safetensors`), as
+/// strictly as [`Model::load`]; its [`Model::path`] is [`BUNDLED_MODEL_NAME`]. Each call parses
+/// a fresh copy. Without the `bundled-model` feature this is [`Error::NoBundledModel`].
+pub fn bundled_model() -> Result<Model> {
+    #[cfg(feature = "bundled-model")]
+    {
+        Ok(Model::from_bytes(BUNDLED_MODEL_BYTES.to_vec(), BUNDLED_MODEL_NAME)?)
+    }
+    #[cfg(not(feature = "bundled-model"))]
+    {
+        Err(Error::NoBundledModel)
+    }
+}
 
 /// Where the diffusion loop runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -49,9 +49,10 @@ enum Command {
     Prosody {
         /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
         audio: PathBuf,
-        /// Model file (.safetensors written by weights-export).
+        /// Model file (.safetensors written by weights-export). Without it, the demo model
+        /// bundled in this binary (`s2m info` describes it).
         #[arg(long)]
-        model: PathBuf,
+        model: Option<PathBuf>,
         /// Output .npy: [E] float32.
         #[arg(short, long)]
         output: PathBuf,
@@ -59,10 +60,11 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
         downmix: DownmixArg,
     },
-    /// Print a model file's config, parameter count, provenance and licence.
+    /// Print a model's config, parameter count, provenance and licence.
     Info {
-        /// Model file (.safetensors written by weights-export).
-        model: PathBuf,
+        /// Model file (.safetensors written by weights-export). Without it, the demo model
+        /// bundled in this binary is described.
+        model: Option<PathBuf>,
         /// Print the full config as JSON.
         #[arg(long)]
         json: bool,
@@ -73,9 +75,10 @@ enum Command {
 struct GenerateArgs {
     /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
     audio: PathBuf,
-    /// Model file (.safetensors written by weights-export).
+    /// Model file (.safetensors written by weights-export). Without it, the demo model
+    /// bundled in this binary (`s2m info` describes it).
     #[arg(long)]
-    model: PathBuf,
+    model: Option<PathBuf>,
     /// Output .npy: [frames, 129] float32, or [samples, frames, 129] with --num-samples > 1.
     #[arg(short, long)]
     output: PathBuf,
@@ -239,7 +242,7 @@ fn run(cli: Cli) -> Result<()> {
             output,
             downmix,
         } => {
-            let model = Model::load(&model)?;
+            let model = load_model(model.as_deref())?;
             let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
             // Read errors name the file already; the resampling and content checks do not.
             let e = s2m::core::audio::resample_to_16k(&wave)
@@ -247,12 +250,20 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| audio.display().to_string())?;
             write_npy_atomic(&output, &e)
         }
-        Command::Info { model, json } => info(&model, json),
+        Command::Info { model, json } => info(model.as_deref(), json),
+    }
+}
+
+/// The model file at `path`, or the bundled demo model when none is given.
+fn load_model(path: Option<&Path>) -> Result<Model> {
+    match path {
+        Some(p) => Ok(Model::load(p)?),
+        None => s2m::bundled_model().context("no --model given"),
     }
 }
 
 fn generate(a: GenerateArgs) -> Result<()> {
-    let model = Model::load(&a.model)?;
+    let model = load_model(a.model.as_deref())?;
     let mut opts = GenerateOptions {
         sampler: match a.sampler {
             SamplerArg::Ddpm => SamplerKind::Ddpm,
@@ -410,40 +421,66 @@ where
     result
 }
 
-fn info(path: &Path, json: bool) -> Result<()> {
-    let model = Model::load(path)?;
-    let c = &model.config;
-    if json {
-        println!("{}", serde_json::to_string_pretty(c)?);
-        return Ok(());
+/// `s2m info`: everything goes to standard output through one locked handle. A write error
+/// is returned (with the `io::Error` in its chain): `main` exits quietly with 0 on a closed pipe
+/// (`s2m info | head -1`) and reports anything else (ENOSPC on /dev/full) as a one-line error.
+fn info(path: Option<&Path>, json: bool) -> Result<()> {
+    let model = load_model(path)?;
+    let text = if json {
+        Some(serde_json::to_string_pretty(&model.config)?)
+    } else {
+        None
+    };
+    let mut out = std::io::stdout().lock();
+    write_info(&model, text.as_deref(), &mut out)
+        .and_then(|()| out.flush())
+        .context("cannot write to standard output")
+}
+
+/// The `info` text (or `json`, when given) of `model`, written to `out`.
+fn write_info(model: &Model, json: Option<&str>, out: &mut impl Write) -> std::io::Result<()> {
+    if let Some(json) = json {
+        return writeln!(out, "{json}");
     }
+    let c = &model.config;
     let d = &c.denoiser;
     let e = &c.prosody_encoder;
-    println!("file:        {}", path.display());
-    println!("preset:      {}", c.preset);
-    println!("parameters:  {}", model.n_params);
-    println!(
+    writeln!(out, "file:        {}", model.path.display())?;
+    writeln!(out, "preset:      {}", c.preset)?;
+    writeln!(out, "parameters:  {}", model.n_params)?;
+    writeln!(
+        out,
         "denoiser:    MDM d={} heads={} layers={} ff={} prosody_dim={}",
         d.latent_dim, d.num_heads, d.num_layers, d.ff_size, d.prosody_dim
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "encoder:     ECAPA-TDNN channels={:?} kernels={:?} dilations={:?} embed={}",
         e.channels, e.kernel_sizes, e.dilations, e.embed_dim
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "diffusion:   {} steps, {} schedule, predicts {}, guidance {}",
         c.diffusion.steps, c.diffusion.noise_schedule, c.diffusion.predict, c.diffusion.guidance_scale
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "motion:      {} values/frame at {} fps, at most {} frames ({:.1} s)",
         c.motion.dim,
         c.motion.fps,
         c.motion.max_frames,
         c.motion.max_frames as f64 / c.motion.fps as f64
-    );
-    println!("data:        {}", c.provenance.data);
-    println!("licence:     {}", c.provenance.licence);
-    println!("date:        {}", c.provenance.date);
-    println!("command:     {}", c.provenance.command);
+    )?;
+    let p = &c.provenance;
+    writeln!(out, "data:        {}", p.data)?;
+    if !p.metrics.is_empty() {
+        writeln!(out, "metrics:     {}", p.metrics)?;
+    }
+    writeln!(out, "licence:     {}", p.licence)?;
+    writeln!(out, "date:        {}", p.date)?;
+    writeln!(out, "command:     {}", p.command)?;
+    if !p.commit.is_empty() {
+        writeln!(out, "commit:      {}", p.commit)?;
+    }
     Ok(())
 }

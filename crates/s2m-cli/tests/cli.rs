@@ -1,7 +1,7 @@
 //! End-to-end tests of the `s2m` binary: real WAV files, the real fixture model, real .npy output.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
 use ndarray::{Array1, Array3, ArrayD};
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
@@ -293,6 +293,85 @@ fn info_prints_config_and_provenance() {
     }
 }
 
+/// `s2m ARGS` with standard output connected to `stdout` (stderr captured).
+fn s2m_with_stdout(args: &[&str], stdout: Stdio) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_s2m"))
+        .args(args)
+        .env_remove("NODEVICE_SELECT")
+        .stdout(stdout)
+        .stderr(Stdio::piped())
+        .output()
+        .expect("spawn s2m")
+}
+
+#[test]
+fn info_to_a_full_device_is_a_one_line_error() {
+    if !Path::new("/dev/full").exists() {
+        eprintln!("skipped: /dev/full does not exist on this system");
+        return;
+    }
+    for args in [&["info", p(&model())][..], &["info", p(&model()), "--json"][..]] {
+        let full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .expect("open /dev/full");
+        let out = s2m_with_stdout(args, Stdio::from(full));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: exit code; stderr: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: panic: {stderr}");
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: one line: {stderr}");
+        assert!(stderr.contains("standard output"), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn info_to_a_closed_pipe_exits_quietly() {
+    for args in [&["info", p(&model())][..], &["info", p(&model()), "--json"][..]] {
+        // The read end is closed before the child starts, so its first write fails with EPIPE
+        // (a `Stdio::piped()` read end dropped after spawning could race the child's write).
+        let (reader, writer) = std::io::pipe().expect("pipe");
+        drop(reader);
+        let out = s2m_with_stdout(args, Stdio::from(writer));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: panic: {stderr}");
+        assert_eq!(out.status.code(), Some(0), "{args:?}: exit code; stderr: {stderr}");
+        assert!(
+            stderr.trim().is_empty(),
+            "{args:?}: a closed pipe is not an error: {stderr}"
+        );
+    }
+    // The same through `Stdio::piped()` with the read end dropped right after spawning.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_s2m"))
+        .args(["info", p(&model()), "--json"])
+        .env_remove("NODEVICE_SELECT")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn s2m");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "panic: {stderr}");
+    assert_eq!(out.status.code(), Some(0), "exit code; stderr: {stderr}");
+}
+
+#[test]
+fn steps_beyond_the_models_t_fail_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.npy");
+    // These aborted on a 16 TB allocation and panicked with "capacity overflow".
+    for opts in [
+        &[("--steps", "2000000000000")][..],
+        &[("--sampler", "ddim"), ("--steps", "18446744073709551615")][..],
+        &[("--steps", "1001")][..],
+        &[("--sampler", "ddim"), ("--steps", "1001")][..],
+    ] {
+        let r = generate(&hello_wav(), &model(), &out, opts);
+        assert_clean_failure(&r, "at most 1000", &out);
+        assert!(String::from_utf8_lossy(&r.stderr).contains("steps"), "{opts:?}");
+    }
+}
+
 #[test]
 fn bad_inputs_fail_cleanly_without_output() {
     let dir = tempfile::tempdir().unwrap();
@@ -549,4 +628,79 @@ fn hostile_audio_and_arguments_fail_before_allocating() {
             "nothing written into the directory"
         );
     }
+}
+
+/// The README's main command's clip.
+fn hello_wav() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/hello.wav")
+}
+
+#[test]
+fn info_without_a_model_describes_the_bundled_model() {
+    let out = s2m(&["info"]);
+    assert_ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for needle in [
+        &format!("file:        {}", s2m::BUNDLED_MODEL_NAME)[..],
+        "parameters:",
+        "data:",
+        "licence:",
+    ] {
+        assert!(text.contains(needle), "info output lacks {needle:?}: {text}");
+    }
+    let json = s2m(&["info", "--json"]);
+    assert_ok(&json);
+    let cfg: serde_json::Value = serde_json::from_slice(&json.stdout).expect("info --json is JSON");
+    assert!(cfg["provenance"]["licence"].is_string(), "{cfg}");
+}
+
+#[test]
+fn generate_without_a_model_uses_the_bundled_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.npy");
+    let wav = hello_wav();
+    assert_ok(&s2m(&[
+        "generate",
+        p(&wav),
+        "-o",
+        p(&out),
+        "--sampler",
+        "ddim",
+        "--steps",
+        "10",
+        "--device",
+        "cpu",
+    ]));
+    let model = s2m::bundled_model().expect("bundled model");
+    let samples = s2m::core::audio::load_audio_16k(&wav, s2m::core::audio::Downmix::Average).unwrap();
+    let frames = model.frames_for(samples.len());
+    assert!(frames > 0);
+    let motion = read_npy(&out); // float32 by type
+    assert_eq!(motion.shape(), &[frames, 129]);
+    assert!(motion.iter().all(|v| v.is_finite()), "non-finite motion");
+}
+
+#[test]
+fn prosody_without_a_model_uses_the_bundled_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("e.npy");
+    assert_ok(&s2m(&["prosody", p(&hello_wav()), "-o", p(&out)]));
+    let e = read_npy(&out);
+    let dim = s2m::bundled_model()
+        .expect("bundled model")
+        .config
+        .prosody_encoder
+        .embed_dim;
+    assert_eq!(e.shape(), &[dim]);
+    let norm: f32 = e.iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert_close("bundled prosody norm", &[norm], &[1.0], &[1], Tolerance::abs(1e-5));
+}
+
+#[test]
+fn output_path_is_checked_before_loading_the_bundled_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = s2m(&["generate", p(&hello_wav()), "-o", p(dir.path())]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("directory") && !stderr.contains("panicked"), "{stderr}");
 }

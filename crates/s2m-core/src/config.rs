@@ -23,6 +23,7 @@ pub const MAX_PE_ROWS: usize = 1 << 16;
 
 /// Everything needed to run a model file, as stored in its metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ModelConfig {
     /// Model-file format version (must equal `__metadata__["format_version"]`).
     pub format_version: u32,
@@ -44,6 +45,7 @@ pub struct ModelConfig {
 
 /// Audio front end constants.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AudioConfig {
     /// Rate the fbank runs at (fairseq2 / Seamless `sample_rate`, 16000 Hz).
     pub sample_rate: u32,
@@ -55,6 +57,7 @@ pub struct AudioConfig {
 
 /// Kaldi fbank options (kaldi-native-fbank / `torchaudio.compliance.kaldi.fbank` names).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FbankConfig {
     /// `num_mel_bins` (80).
     pub num_mel_bins: usize,
@@ -88,6 +91,7 @@ pub struct FbankConfig {
 
 /// SeamlessExpressive `ECAPA_TDNN` constructor arguments.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EcapaConfig {
     /// `input_dim` — fbank bins (80).
     pub input_dim: usize,
@@ -113,6 +117,7 @@ pub struct EcapaConfig {
 
 /// MDM constructor arguments (`model/mdm.py`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DenoiserConfig {
     /// `njoints · nfeats` — values per frame (129).
     pub motion_dim: usize,
@@ -138,6 +143,7 @@ pub struct DenoiserConfig {
 
 /// Gaussian diffusion settings (MDM's `create_gaussian_diffusion`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DiffusionConfig {
     /// `diffusion_steps` T (1000).
     pub steps: usize,
@@ -159,6 +165,7 @@ pub struct DiffusionConfig {
 
 /// Motion layout (SPEC §6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MotionConfig {
     /// Frames per second (30).
     pub fps: u32,
@@ -180,6 +187,7 @@ pub struct MotionConfig {
 
 /// Provenance of the weights (informative; shown by `s2m info`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Provenance {
     /// Training data (or "random initialisation").
     pub data: String,
@@ -194,6 +202,13 @@ pub struct Provenance {
     pub seed: Option<i64>,
     /// torch version of the exporter.
     pub torch_version: String,
+    /// Evaluation metrics of the weights, a short human-readable summary (empty when none:
+    /// files written before this key existed, random weights).
+    #[serde(default)]
+    pub metrics: String,
+    /// Git commit of the training code that produced the weights (empty when unknown).
+    #[serde(default)]
+    pub commit: String,
 }
 
 fn bad(msg: impl Into<String>) -> Error {
@@ -277,7 +292,7 @@ impl ModelConfig {
                 m.dim, d.motion_dim
             )));
         }
-        if m.max_frames + 1 > d.max_len {
+        if m.max_frames.checked_add(1).is_none_or(|n| n > d.max_len) {
             return Err(bad(format!(
                 "motion.max_frames = {} needs max_frames + 1 <= denoiser.max_len = {}",
                 m.max_frames, d.max_len
@@ -389,8 +404,11 @@ impl EcapaConfig {
                 )));
             }
         }
-        let cat: usize = self.channels[1..n - 1].iter().sum();
-        if cat != self.channels[n - 1] {
+        let cat = self.channels[1..n - 1]
+            .iter()
+            .try_fold(0usize, |a, &c| a.checked_add(c));
+        if cat != Some(self.channels[n - 1]) {
+            let cat = cat.map_or_else(|| "more than usize::MAX".to_string(), |c| c.to_string());
             return Err(bad(format!(
                 "prosody_encoder.channels: the SE-Res2Net outputs concatenate to {cat} channels but mfa (last) has {}",
                 self.channels[n - 1]
@@ -597,6 +615,22 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn provenance_metrics_and_commit_are_optional() {
+        // Files written before these keys existed (the fixtures) still load, with empty strings.
+        let cfg = ModelConfig::from_metadata(&meta(&tiny_json(), "1")).expect("valid");
+        assert_eq!(
+            (cfg.provenance.metrics.as_str(), cfg.provenance.commit.as_str()),
+            ("", "")
+        );
+        let mut c = tiny_json();
+        c["provenance"]["metrics"] = "FGD 12.3 on held-out".into();
+        c["provenance"]["commit"] = "0123abc".into();
+        let cfg = ModelConfig::from_metadata(&meta(&c, "1")).expect("valid");
+        assert_eq!(cfg.provenance.metrics, "FGD 12.3 on held-out");
+        assert_eq!(cfg.provenance.commit, "0123abc");
+    }
+
+    #[test]
     fn unknown_version_names_found_and_supported() {
         let e = ModelConfig::from_metadata(&meta(&tiny_json(), "7"))
             .expect_err("v7")
@@ -639,5 +673,48 @@ pub(crate) mod tests {
         let mut c = tiny_json();
         c["denoiser"]["max_len"] = 1_000_000_000_000u64.into();
         assert!(err_of(&c).contains("max_len = 1000000000000 exceeds"), "{}", err_of(&c));
+    }
+
+    #[test]
+    fn overflowing_sizes_are_config_errors() {
+        // `max_frames + 1` used to overflow (a panic in debug, a wrap to 0 that passed in release).
+        let mut c = tiny_json();
+        c["motion"]["max_frames"] = u64::MAX.into();
+        let e = ModelConfig::from_metadata(&meta(&c, "1")).expect_err("must fail");
+        assert!(matches!(e, Error::Config(_)), "{e}");
+        assert!(e.to_string().contains(&format!("max_frames = {}", u64::MAX)), "{e}");
+        // SE-Res2Net widths whose sum overflows usize (each divisible by res2net_scale).
+        let mut c = tiny_json();
+        let big = 1u64 << 63;
+        c["prosody_encoder"]["channels"] = serde_json::json!([16, big, big, 16, 48]);
+        let e = ModelConfig::from_metadata(&meta(&c, "1")).expect_err("must fail");
+        assert!(matches!(e, Error::Config(_)), "{e}");
+        assert!(e.to_string().contains("more than usize::MAX"), "{e}");
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_at_every_level() {
+        let set = |path: &[&str], key: &str| {
+            let mut c = tiny_json();
+            let mut v = &mut c;
+            for p in path {
+                v = &mut v[*p];
+            }
+            v.as_object_mut().expect("object").insert(key.into(), true.into());
+            c
+        };
+        for (path, key) in [
+            (&[][..], "extra_top_level"),
+            (&["audio"][..], "resample"),
+            (&["audio", "fbank"][..], "htk_compat"),
+            (&["prosody_encoder"][..], "lin_neurons"),
+            (&["denoiser"][..], "norm_first"),
+            (&["diffusion"][..], "rescale_timesteps"),
+            (&["motion"][..], "fps_out"),
+            (&["provenance"][..], "author"),
+        ] {
+            let e = err_of(&set(path, key));
+            assert!(e.contains(&format!("unknown field `{key}`")), "{path:?}.{key}: {e}");
+        }
     }
 }

@@ -37,7 +37,7 @@ pub struct Model {
     /// `motion_mean`, `motion_std`: `motion = x0 · std + mean`, `[129]`.
     pub motion_mean: Array1<f32>,
     pub motion_std: Array1<f32>,
-    /// Where it was loaded from.
+    /// Where it was loaded from (for [`Model::from_bytes`], the name it was given).
     pub path: PathBuf,
     /// Total number of parameters in the file.
     pub n_params: usize,
@@ -48,8 +48,22 @@ impl Model {
     /// the metadata).
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
+        Self::from_weights(WeightsFile::open(path)?, path.to_owned())
+    }
+
+    /// Load and validate a model held in memory (the bytes of a `.safetensors` model file), as
+    /// strictly as [`Model::load`]. `name` is what error messages call it and becomes
+    /// [`Model::path`] (e.g. `<bundled s2m-demo>`). Corrupt bytes are an [`Error::Weights`].
+    pub fn from_bytes(bytes: Vec<u8>, name: &str) -> Result<Self> {
+        Self::from_weights(
+            WeightsFile::from_bytes_named(bytes, name.to_owned())?,
+            PathBuf::from(name),
+        )
+    }
+
+    /// Both loaders: build and validate the model from a parsed file.
+    fn from_weights(file: WeightsFile, path: PathBuf) -> Result<Self> {
         // Errors of the loader and config already name the file.
-        let file = WeightsFile::open(path)?;
         let config = ModelConfig::from_weights(&file)?;
         let root = file.root();
         let prosody_encoder = EcapaTdnn::load(&root.pp("prosody_encoder"), &config.prosody_encoder)?;
@@ -77,7 +91,7 @@ impl Model {
             gcmvn_std,
             motion_mean,
             motion_std,
-            path: path.to_owned(),
+            path,
             n_params,
         })
     }
@@ -112,15 +126,25 @@ impl Model {
         Ok(e)
     }
 
-    /// Build the respaced schedule for these options (see [`GenerateOptions::steps`]).
+    /// Build the respaced schedule for these options (see [`GenerateOptions::steps`]): the
+    /// cosine schedule of the config's `diffusion.steps` (T), `cosine_s` and `max_beta`. More
+    /// steps than T is an [`Error::InvalidArgument`] naming the limit, before any allocation.
     pub fn schedule(&self, opts: &GenerateOptions) -> Result<SpacedSchedule> {
-        let t = self.config.diffusion.steps;
+        let d = &self.config.diffusion;
+        let t = d.steps;
+        if let Some(k) = opts.steps
+            && k > t
+        {
+            return Err(Error::InvalidArgument(format!(
+                "steps = {k} exceeds the model's {t} diffusion steps (diffusion.steps); use at most {t}"
+            )));
+        }
         let spacing = match (opts.sampler, opts.steps) {
             (SamplerKind::Ddpm, None) => Spacing::Sections(vec![t]),
             (SamplerKind::Ddpm, Some(k)) => Spacing::Sections(vec![k]),
             (SamplerKind::Ddim { .. }, k) => Spacing::Ddim(k.unwrap_or(DEFAULT_DDIM_STEPS)),
         };
-        SpacedSchedule::new(t, &spacing)
+        SpacedSchedule::cosine(t, d.cosine_s, d.max_beta, &spacing)
     }
 }
 
@@ -246,6 +270,8 @@ pub fn generate(
             opts.num_samples
         )));
     }
+    // The step count is checked (and the schedule built) before any audio work.
+    let schedule = model.schedule(opts)?;
     // Refuse audio longer than the model's max_frames from its length alone, before decoding
     // or resampling it (an hours-long file would otherwise cost gigabytes first).
     let (what, claimed) = match input {
@@ -285,7 +311,6 @@ pub fn generate(
         .broadcast((b, prosody.len()))
         .expect("broadcast of a row")
         .to_owned();
-    let schedule = model.schedule(opts)?;
     let guidance = opts.guidance.unwrap_or(model.config.diffusion.guidance_scale);
     let noise = Noise {
         seed: opts.seed,
@@ -346,4 +371,97 @@ pub fn denormalise(x0: &Array3<f32>, mean: &Array1<f32>, std: &Array1<f32>) -> A
             .for_each(|v, &s, &m| *v = *v * s + m);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::fixtures_dir;
+
+    #[test]
+    fn from_bytes_loads_the_same_model_as_load() {
+        let path = fixtures_dir().join("model_tiny.safetensors");
+        let from_file = Model::load(&path).expect("load");
+        let bytes = std::fs::read(&path).expect("read fixture");
+        let from_bytes = Model::from_bytes(bytes, "<bundled test>").expect("from_bytes");
+        assert_eq!(from_bytes.path, PathBuf::from("<bundled test>"));
+        assert_eq!(from_bytes.n_params, from_file.n_params);
+        assert_eq!(from_bytes.config, from_file.config);
+        let audio: Vec<f32> = (0..16000).map(|i| (i as f32 * 0.05).sin() * 0.3).collect();
+        assert_eq!(
+            from_bytes.prosody(&audio).expect("prosody"),
+            from_file.prosody(&audio).expect("prosody")
+        );
+    }
+
+    #[test]
+    fn schedule_uses_the_configs_cosine_s_and_max_beta() {
+        let mut model = Model::load(fixtures_dir().join("model_tiny.safetensors")).expect("load");
+        let (s, b) = (model.config.diffusion.cosine_s, model.config.diffusion.max_beta);
+        assert_eq!((s, b), (0.008, 0.999), "the fixture uses the defaults");
+        let opts = GenerateOptions {
+            sampler: SamplerKind::Ddim { eta: 0.0 },
+            steps: Some(2),
+            prosody: Some(Array1::from_elem(model.config.denoiser.prosody_dim, 0.1)),
+            ..GenerateOptions::default()
+        };
+        let t = model.config.diffusion.steps;
+        // Default values: the very schedule the constants give (the goldens rely on it).
+        let default = model.schedule(&opts).expect("schedule");
+        assert_eq!(default, SpacedSchedule::new(t, &Spacing::Ddim(2)).unwrap());
+        let audio: Vec<f32> = (0..16000).map(|i| (i as f32 * 0.05).sin() * 0.3).collect();
+        let input = AudioInput::Samples {
+            samples: &audio,
+            sample_rate: 16000,
+        };
+        let run = |m: &Model| {
+            let mut sampler = crate::diffusion::CpuSampler::new(&m.denoiser);
+            generate(m, &input, &opts, &mut sampler).expect("generate").data
+        };
+        let base = run(&model);
+        // ddim2 keeps steps 0 and 500: a cap of 0.001 clips β well before step 500.
+        for (cosine_s, max_beta) in [(0.02, 0.999), (0.008, 0.001)] {
+            model.config.diffusion.cosine_s = cosine_s;
+            model.config.diffusion.max_beta = max_beta;
+            let other = model.schedule(&opts).expect("schedule");
+            assert_ne!(
+                other.arrays.alphas_cumprod, default.arrays.alphas_cumprod,
+                "s {cosine_s} cap {max_beta}"
+            );
+            assert_eq!(
+                other,
+                SpacedSchedule::cosine(t, cosine_s, max_beta, &Spacing::Ddim(2)).unwrap()
+            );
+            assert_ne!(run(&model), base, "s {cosine_s} cap {max_beta}: same motion");
+        }
+    }
+
+    #[test]
+    fn steps_beyond_the_models_t_are_refused_naming_the_limit() {
+        let model = Model::load(fixtures_dir().join("model_tiny.safetensors")).expect("load");
+        let t = model.config.diffusion.steps;
+        for sampler in [SamplerKind::Ddpm, SamplerKind::Ddim { eta: 0.0 }] {
+            for k in [t + 1, 2_000_000_000_000, usize::MAX] {
+                let opts = GenerateOptions {
+                    sampler,
+                    steps: Some(k),
+                    ..GenerateOptions::default()
+                };
+                let e = model.schedule(&opts).expect_err("must fail");
+                assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
+                assert!(e.to_string().contains(&format!("at most {t}")), "{e}");
+            }
+        }
+    }
+
+    #[test]
+    fn from_bytes_refuses_garbage_and_truncation_naming_the_model() {
+        let mut truncated = std::fs::read(fixtures_dir().join("model_tiny.safetensors")).expect("read fixture");
+        truncated.truncate(truncated.len() / 2);
+        for bytes in [Vec::new(), b"not a safetensors file at all".to_vec(), truncated] {
+            let e = Model::from_bytes(bytes, "<bundled test>").expect_err("must fail");
+            assert!(matches!(e, Error::Weights(_)), "{e}");
+            assert!(e.to_string().contains("<bundled test>"), "{e}");
+        }
+    }
 }

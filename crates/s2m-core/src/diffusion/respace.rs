@@ -6,7 +6,7 @@
 //! index S_j (MDM does not rescale timesteps). The plain T-step schedule goes through the same
 //! path (β rebuilt from ᾱ, ≤ 3e-13 relative from the raw β), as the reference does.
 
-use super::schedule::{ScheduleArrays, alphas_cumprod, cosine_betas};
+use super::schedule::{COSINE_S, MAX_BETA, ScheduleArrays, alphas_cumprod, cosine_betas_with};
 use crate::{Error, Result};
 
 /// How to pick the kept steps, as the reference's `section_counts` strings spell it.
@@ -75,6 +75,9 @@ impl Spacing {
                         "timestep spacing ddim0: a step count of 0".into(),
                     ));
                 }
+                if k > steps {
+                    return Err(too_many(k, steps));
+                }
                 // len(range(0, T, s)) = ceil(T / s)
                 if let Some(stride) = (1..steps).find(|&s| steps.div_ceil(s) == k) {
                     return Ok(((0..steps).step_by(stride).collect(), SpacingRule::DdimStride { stride }));
@@ -106,6 +109,13 @@ impl std::fmt::Display for Spacing {
     }
 }
 
+/// More kept steps than the base schedule has.
+fn too_many(k: usize, steps: usize) -> Error {
+    Error::InvalidArgument(format!(
+        "timestep spacing: {k} steps requested but the base schedule has T = {steps} (at most {steps} steps)"
+    ))
+}
+
 /// The section rule of `space_timesteps`: sections of T // n steps, the first T % n one longer;
 /// a section of size L from `start` with count c takes `start + round_half_even(cur)` for
 /// cur = 0, stride, 2·stride, … (float64 accumulation), stride = 1 if c ≤ 1 else (L-1)/(c-1).
@@ -114,21 +124,43 @@ fn sections(steps: usize, counts: &[usize]) -> Result<Vec<usize>> {
         return Err(Error::InvalidArgument("timestep spacing: no sections".into()));
     }
     let n = counts.len();
+    if n > steps {
+        return Err(Error::InvalidArgument(format!(
+            "timestep spacing: {n} sections of a base schedule of T = {steps} steps (at most {steps})"
+        )));
+    }
     let (size_per, extra) = (steps / n, steps % n);
-    let mut start = 0usize;
-    let mut out = Vec::with_capacity(counts.iter().sum());
+    let size_of = |i: usize| size_per + usize::from(i < extra);
+    // Every count is checked against its section before anything is allocated: the counts come
+    // from the user (`--steps`) and may be anything up to usize::MAX.
+    let mut total = 0usize;
     for (i, &c) in counts.iter().enumerate() {
-        let size = size_per + usize::from(i < extra);
+        let size = size_of(i);
         if c == 0 {
             return Err(Error::InvalidArgument(format!(
                 "timestep spacing: section {i} has a step count of 0"
             )));
         }
         if c > size {
-            return Err(Error::InvalidArgument(format!(
-                "timestep spacing: cannot keep {c} steps of a section of {size} (section {i} of {n}, T = {steps})"
-            )));
+            return Err(if n == 1 {
+                too_many(c, steps)
+            } else {
+                Error::InvalidArgument(format!(
+                    "timestep spacing: cannot keep {c} steps of a section of {size} (section {i} of {n}, T = {steps})"
+                ))
+            });
         }
+        // Each count fits its section and the sections add up to T, so this stays ≤ T.
+        total = total.checked_add(c).filter(|&t| t <= steps).ok_or_else(|| {
+            Error::InvalidArgument(format!(
+                "timestep spacing: the section counts add up to more than T = {steps}"
+            ))
+        })?;
+    }
+    let mut start = 0usize;
+    let mut out = Vec::with_capacity(total);
+    for (i, &c) in counts.iter().enumerate() {
+        let size = size_of(i);
         let stride = if c <= 1 {
             1.0
         } else {
@@ -163,9 +195,18 @@ pub struct SpacedSchedule {
 }
 
 impl SpacedSchedule {
-    /// The cosine schedule of `steps` base steps (T), respaced by `spacing`.
+    /// The cosine schedule of `steps` base steps (T) with the default offset and cap
+    /// ([`COSINE_S`], [`MAX_BETA`]), respaced by `spacing`.
     pub fn new(steps: usize, spacing: &Spacing) -> Result<Self> {
-        Self::with_betas(&cosine_betas(steps), spacing)
+        Self::cosine(steps, COSINE_S, MAX_BETA, spacing)
+    }
+
+    /// The cosine schedule of `steps` base steps (T) with offset `cosine_s` and cap `max_beta`
+    /// (a model config's `diffusion.cosine_s`, `diffusion.max_beta`), respaced by `spacing`.
+    /// The spacing is checked against T before the base schedule is built.
+    pub fn cosine(steps: usize, cosine_s: f64, max_beta: f64, spacing: &Spacing) -> Result<Self> {
+        let (timesteps, rule) = spacing.timesteps(steps)?;
+        Self::from_timesteps(&cosine_betas_with(steps, cosine_s, max_beta), timesteps, rule)
     }
 
     /// Respace a base schedule given by its β.
@@ -217,6 +258,7 @@ impl SpacedSchedule {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::diffusion::schedule::cosine_betas;
 
     fn ts(spec: &str) -> (Vec<usize>, SpacingRule) {
         Spacing::parse(spec).unwrap().timesteps(1000).unwrap()
@@ -290,6 +332,58 @@ mod tests {
         assert!(Spacing::Sections(vec![1001]).timesteps(1000).is_err());
         assert!(Spacing::Sections(vec![500, 501]).timesteps(1000).is_err());
         assert!(Spacing::Sections(vec![500, 500]).timesteps(1000).is_ok());
+    }
+
+    #[test]
+    fn step_counts_beyond_t_are_refused_before_allocating() {
+        // These used to reach `Vec::with_capacity(sum)`: 16 TB (abort) and "capacity overflow".
+        for sp in [
+            Spacing::Sections(vec![2_000_000_000_000]),
+            Spacing::Sections(vec![usize::MAX]),
+            Spacing::Ddim(usize::MAX),
+            Spacing::Ddim(1001),
+            Spacing::Sections(vec![1001]),
+        ] {
+            let e = sp.timesteps(1000).expect_err(&sp.to_string()).to_string();
+            assert!(e.contains("at most 1000 steps"), "{sp}: {e}");
+            assert!(SpacedSchedule::new(1000, &sp).is_err(), "{sp}");
+        }
+        for sp in [
+            Spacing::Sections(vec![usize::MAX, usize::MAX]),
+            Spacing::Sections(vec![500, usize::MAX]),
+            Spacing::Sections(vec![usize::MAX, 1]),
+            Spacing::Sections(vec![1; 1001]),
+        ] {
+            let e = sp.timesteps(1000).expect_err("must fail").to_string();
+            assert!(e.contains("T = 1000"), "{e}");
+        }
+        assert_eq!(Spacing::Ddim(1000).timesteps(1000).unwrap().0.len(), 1000);
+        assert_eq!(Spacing::Sections(vec![1; 1000]).timesteps(1000).unwrap().0.len(), 1000);
+    }
+
+    #[test]
+    fn cosine_offset_and_cap_are_used() {
+        let full = Spacing::full(1000);
+        let default = SpacedSchedule::new(1000, &full).unwrap();
+        // The defaults given explicitly are the same schedule, to the bit.
+        assert_eq!(
+            SpacedSchedule::cosine(1000, COSINE_S, MAX_BETA, &full).unwrap(),
+            default
+        );
+        assert_eq!(SpacedSchedule::cosine(1000, 0.008, 0.999, &full).unwrap(), default);
+        let s = SpacedSchedule::cosine(1000, 0.02, 0.999, &full).unwrap();
+        assert_ne!(s.arrays.betas, default.arrays.betas);
+        let b0 = cosine_betas_with(1000, 0.02, 0.999)[0];
+        assert!(
+            (s.arrays.betas[0] - b0).abs() <= 1e-15 * b0,
+            "{} vs {b0}",
+            s.arrays.betas[0]
+        );
+        // A lower cap clips the last steps' β (rebuilt from ᾱ, so within rounding of the cap).
+        let capped = SpacedSchedule::cosine(1000, COSINE_S, 0.5, &full).unwrap();
+        let last = capped.arrays.betas[999];
+        assert!((last - 0.5).abs() < 1e-9, "{last}");
+        assert_eq!(default.arrays.betas[999], 0.999);
     }
 
     #[test]

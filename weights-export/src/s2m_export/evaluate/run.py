@@ -7,9 +7,10 @@ tests/README.md). Rows:
 - validation clips (held back from training, speakers it trained on): K samples each
   (default 8) - Var, MaxV, FGD, beat alignment and the realism statistics, against the same
   clip's real motion;
-- unseen speech: espeak-ng renditions of fixed sentences in a calm and an excited style
-  (quieter/slower/lower vs louder/faster/higher) plus assets/hello.wav - against the envelope
-  (min..max) of the real clips, and calm vs excited vs the null condition for style response;
+- unseen speech: espeak-ng renditions of the same sentences in a calm and an excited style
+  (quieter/slower/lower vs louder/faster/higher) in three voices, the first 8 s of each, plus
+  any `--wav` file - against the envelope (min..max) of the real clips, and calm vs excited vs
+  the null condition (prosody zeroed, the unconditional model alone) for style response;
 - speech-energy vs motion-speed correlation, frame level, against a shuffled-audio control
   (each motion paired with every other clip's audio).
 """
@@ -39,6 +40,8 @@ SENTENCES = [
     "Listen to me, this is the most important thing I will tell you all week.",
     "We walked along the river and talked about music, science and the history of the city.",
 ]
+VOICES = ["en-us+m3", "en-gb+f2", "en-us-nyc+m7"]  # voices the denoiser never heard
+UNSEEN_FRAMES = 240  # 8 s of each rendition (the calm one is cut, the excited one covers more text)
 STYLES = {  # espeak-ng settings: (rate wpm, pitch 0-99, amplitude 0-200)
     "calm": (120, 30, 50),
     "excited": (230, 75, 190),
@@ -90,9 +93,10 @@ def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfi
     return (x0 * model.motion_std + model.motion_mean).numpy()
 
 
-def render_style(style: str, text: str) -> np.ndarray:
+def render_style(style: str, text: str, voice: str = "en-us+m3") -> np.ndarray:
     rate, pitch, amp = STYLES[style]
-    u = espeak.Utterance(text=text, lang="en-us", variant="m3", rate=rate, pitch=pitch,
+    lang, variant = voice.split("+")
+    u = espeak.Utterance(text=text, lang=lang, variant=variant, rate=rate, pitch=pitch,
                          amplitude=amp, gap=0 if style == "excited" else 4)
     return espeak.synthesize(u)
 
@@ -141,18 +145,18 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
         }
         log(f"  {c.speaker}/{c.name}: {K(rows, c)} ({time.time() - t0:.0f} s)")
 
-    # Unseen speech: calm vs excited vs the null condition.
+    # Unseen speech: calm vs excited vs the null condition, at one length (UNSEEN_FRAMES) so
+    # that length cannot stand in for style; three voices it never heard.
     style_rows: dict[str, dict] = {}
     unseen_motions: dict[str, list[np.ndarray]] = {"calm": [], "excited": [], "null": []}
     unseen_audio: list[tuple[np.ndarray, np.ndarray]] = []
-    for j, text in enumerate(SENTENCES):
+    n = min(UNSEEN_FRAMES, max_frames)
+    for j, voice in enumerate(VOICES):
         for style in STYLES:
-            a = render_style(style, text)
-            n = min(len(a) * 30 // 16000, max_frames)
-            s = generate(model, prosody_of(model, a[: n * 16000 // 30]), n, ec, 1000 + j)
+            a = render_style(style, " ".join(SENTENCES), voice)[: n * 16000 // 30]
+            s = generate(model, prosody_of(model, a), n, ec, 1000 + j)
             unseen_motions[style] += list(s)
-            unseen_audio += [(a[: n * 16000 // 30], m) for m in s]
-        n = min(150, max_frames)
+            unseen_audio += [(a, m) for m in s]
         unseen_motions["null"] += list(generate(model, None, n, ec, 2000 + j))
     for name, ms in unseen_motions.items():
         style_rows[name] = _mean_stats(ms)
