@@ -32,6 +32,7 @@ from ..data.clip import Clip
 from ..diffusion import Schedule, sample
 from ..export import S2MModel, load
 from ..mdm import guided
+from ..train.denoiser import embed
 from . import autoencoder as aem
 from . import metrics as M
 
@@ -59,11 +60,9 @@ class EvalConfig:
     ae_steps: int = 600
 
 
-@torch.no_grad()
 def prosody_of(model: S2MModel, a16: np.ndarray) -> torch.Tensor:
-    fb = audio_io.fbank(torch.from_numpy(np.ascontiguousarray(a16, dtype=np.float32)))
-    x = ((fb - model.gcmvn_mean) / model.gcmvn_std).unsqueeze(0)
-    return model.prosody_encoder(x)[0]
+    """The model's prosody vector of 16 kHz audio (the same function training embeds with)."""
+    return embed(model.prosody_encoder, model.gcmvn_mean, model.gcmvn_std, a16)
 
 
 @torch.no_grad()

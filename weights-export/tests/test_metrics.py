@@ -1,0 +1,91 @@
+"""Evaluation metrics against closed-form values (weights-export/src/s2m_export/evaluate)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from s2m_export.evaluate import metrics as M
+from s2m_export.evaluate.run import compare_table
+
+
+def _sine_motion(frames=300, freq=1.0, amp=0.2):
+    t = np.arange(frames) / M.FPS
+    m = np.zeros((frames, 129), np.float32)
+    m[:, 0] = amp * np.sin(2 * np.pi * freq * t)  # one body value (joint 0, x)
+    m[:, 39] = amp * np.sin(2 * np.pi * freq * t)  # one hand value
+    return m
+
+
+def test_autocorr_of_a_sine():
+    # Pearson r of sin(wt) and sin(w(t + 5/30)) is cos(2 pi f 5/30) over whole periods
+    # (305 frames: both 300-frame spans hold exactly 10 periods); abs tolerance 1e-3.
+    m = _sine_motion(frames=305, freq=1.0)
+    st = M.part_stats(m)
+    want = math.cos(2 * math.pi * 1.0 * 5 / 30)
+    assert abs(st["body"]["autocorr5"] - want) < 1e-3, st["body"]["autocorr5"]
+    assert abs(st["hands"]["autocorr5"] - want) < 1e-3
+
+
+def test_speed_and_range_of_a_sine():
+    # Mean |d/dt a sin(wt)| = a w 2/pi for one moving joint; averaged over the 13 body joints.
+    # The 5-frame mean scales a 1 Hz sine by sinc-like 0.9781 (|sum cos(w k/30)|/5, k=-2..2).
+    a, f = 0.2, 1.0
+    m = _sine_motion(freq=f, amp=a)
+    gain = sum(math.cos(2 * math.pi * f * k / 30) for k in range(-2, 3)) / 5
+    want = a * 2 * math.pi * f * 2 / math.pi * gain / 13
+    st = M.part_stats(m)
+    assert abs(st["body"]["speed"] - want) / want < 0.02, (st["body"]["speed"], want)  # rel 2%
+    # range: (max - min) = 2a for one of 39 values, averaged.
+    assert abs(st["body"]["range"] - 2 * a / 39) < 1e-3
+
+
+def test_jitter_separates_smooth_from_noise():
+    rng = np.random.default_rng(0)
+    smooth = _sine_motion()
+    noise = rng.standard_normal((300, 129)).astype(np.float32)
+    # White noise: E|d2| / E|d1| = sqrt(6)/sqrt(2) = 1.732 (Gaussian abs means); rel 5%.
+    assert abs(M.part_stats(noise)["body"]["jitter"] - math.sqrt(3)) < 0.09
+    assert M.part_stats(smooth)["body"]["jitter"] < 0.3
+
+
+def test_maxv_var_and_frechet():
+    a = np.zeros((10, 129), np.float32)
+    b = a.copy()
+    b[5, 3] = 0.5
+    assert M.max_v([a, b]) == pytest.approx(0.25)  # (0 + 0.5) / 2
+    s = np.stack([a, a + 1.0])  # two samples differing by 1 everywhere: variance 0.25
+    assert M.sample_variance([s]) == pytest.approx(0.25)
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((4000, 4))
+    # Same distribution: FGD ~ 0 (sampling noise ~ d/n); shifted mean: + |delta|^2 = 4.
+    assert M.fgd(x, rng.standard_normal((4000, 4))) < 0.02
+    assert abs(M.fgd(x, x + np.array([1.0, 1.0, 1.0, 1.0])) - 4.0) < 1e-6
+
+
+def test_beat_align_and_onsets():
+    sr, frames = 16000, 90
+    audio = np.zeros(frames * sr // 30, np.float32)
+    rng = np.random.default_rng(2)
+    for f in (20, 50):  # two bursts starting at frames 20 and 50
+        s = f * sr // 30
+        audio[s:s + 3000] = 0.3 * rng.standard_normal(3000)
+    on = M.audio_onsets(audio, frames)
+    assert set(on.tolist()) <= {19, 20, 21, 49, 50, 51} and len(on) == 2, on
+    m = np.zeros((frames, 129), np.float32)
+    # speed minima exactly at the onsets -> score near 1; shifted by 9 frames -> near 0
+    t = np.arange(frames)
+    m[:, 0] = np.cumsum(np.abs(np.sin(np.pi * (t - 20) / 30))) * 0.01
+    near = M.beat_align(audio, m)
+    m2 = np.zeros_like(m)
+    m2[:, 0] = np.cumsum(np.abs(np.sin(np.pi * (t - 35) / 30))) * 0.01
+    assert near > 0.6 > M.beat_align(audio, m2), (near, M.beat_align(audio, m2))
+
+
+def test_compare_table_rows():
+    res = {"summary": {"FGD": 1.0, "Var": 0.1, "MaxV": 0.2, "beat_align": 0.5},
+           "validation": {"v": {"generated": {"body": {"speed": 1.0, "autocorr5": 0.9},
+                                              "hands": {"speed": 2.0, "autocorr5": 0.8}},
+                                "real": {"body": {"speed": 2.0}, "hands": {"speed": 4.0}}}}}
+    t = compare_table([("a", res)])
+    assert "| a | 1.00 | 0.1000 | 0.2000 | 0.500 | 0.50 | 0.50 | 0.80 |" in t
