@@ -216,5 +216,5 @@ def portable_sample_noise(seed: int, steps: int, frames: int, dim: int = 129) ->
 
 def q_sample(sched: Schedule, x0: Tensor, j: Tensor, eps: Tensor) -> Tensor:
     """Training forward process x_t = sqrt(abar) x0 + sqrt(1 - abar) eps (index j per sample)."""
-    ac = torch.from_numpy(sched.alphas_cumprod)[j].float().view(-1, 1, 1)
+    ac = torch.from_numpy(sched.alphas_cumprod)[j.cpu()].float().view(-1, 1, 1).to(x0.device)
     return ac.sqrt() * x0 + (1 - ac).sqrt() * eps

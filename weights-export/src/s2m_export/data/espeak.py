@@ -11,7 +11,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -71,10 +71,10 @@ def sentence(rng: np.random.Generator, words: int) -> str:
     return " ".join(out)
 
 
-def random_utterance(rng: np.random.Generator, style: str | None = None) -> Utterance:
-    """A random setting; `style` ("calm" / "excited") biases rate, pitch and loudness."""
+def random_utterance(rng: np.random.Generator) -> Utterance:
+    """A random voice, rate, pitch, loudness, word gap and sentence."""
     words = int(rng.integers(6, 16))
-    u = Utterance(
+    return Utterance(
         text=sentence(rng, words),
         lang=str(rng.choice(LANGS)),
         variant=str(rng.choice(VARIANTS)),
@@ -83,7 +83,6 @@ def random_utterance(rng: np.random.Generator, style: str | None = None) -> Utte
         amplitude=int(rng.integers(30, 200)),
         gap=int(rng.choice([0, 0, 0, 1, 2, 4, 8, 15])),
     )
-    return u
 
 
 def synthesize(u: Utterance) -> np.ndarray:
@@ -108,6 +107,3 @@ def corpus(n: int, seed: int) -> list[tuple[Utterance, np.ndarray]]:
         out.append((u, synthesize(u)))
     return out
 
-
-def describe(u: Utterance) -> dict:
-    return asdict(u)

@@ -142,7 +142,7 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
             "beat_align": float(np.nanmean([M.beat_align(c.audio_span(0, n), m) for m in s])),
             "beat_align_real": M.beat_align(c.audio_span(0, n), real),
         }
-        log(f"  {c.speaker}/{c.name}: {K(rows, c)} ({time.time() - t0:.0f} s)")
+        log(f"  {c.speaker}/{c.name}: {_val_line(rows, c)} ({time.time() - t0:.0f} s)")
 
     # Unseen speech: calm vs excited vs the null condition, at one length (UNSEEN_FRAMES) so
     # that length cannot stand in for style; three voices it never heard.
@@ -207,7 +207,7 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     return result
 
 
-def K(rows, c) -> str:
+def _val_line(rows, c) -> str:
     r = rows[f"val {c.speaker}/{c.name}"]
     g, re = r["generated"], r["real"]
     return (f"hand speed {g['hands']['speed']:.3f} vs real {re['hands']['speed']:.3f}, "

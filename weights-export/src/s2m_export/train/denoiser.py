@@ -21,10 +21,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -118,7 +117,6 @@ class Prepared:
     motion_mean: np.ndarray
     motion_std: np.ndarray
     n_windows: int
-    clips: list[str] = field(default_factory=list)
 
 
 @torch.no_grad()
@@ -137,8 +135,7 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
     t0 = time.time()
     for length in lengths:
         ws = win.windows(train, length, tc.stride)
-        if not ws:
-            # A length longer than every clip but one with an exact fit: take whole clips.
+        if not ws:  # every clip is shorter than this length
             continue
         xs, es = [], []
         for w in ws:
@@ -154,7 +151,7 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
         log(f"  bucket {length:4d} frames: {len(xs)} windows ({time.time() - t0:.0f} s)")
     if not buckets:
         raise ValueError(f"no training windows: every clip is shorter than {min(lengths)} frames")
-    return Prepared(buckets, mean, std, total, [c.name for c in train])
+    return Prepared(buckets, mean, std, total)
 
 
 def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -167,7 +164,7 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
     dev = x0.device
     t = torch.randint(0, sched.num_steps, (b,), generator=gen).to(dev)
     eps = torch.randn(x0.shape, generator=gen).to(dev)
-    x_t = q_sample(sched, x0.cpu(), t.cpu(), eps.cpu()).to(dev)
+    x_t = q_sample(sched, x0, t, eps)
     drop = (torch.rand(b, generator=gen) < tc.cond_drop_prob).to(dev)
     x0_hat = model(x_t, t, e, uncond=drop)
     mse = (x0_hat - x0).pow(2).mean()
@@ -220,7 +217,9 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     dc = cfg_diffusion if cfg_diffusion is not None else preset(tc.model_preset).diffusion
     sched = Schedule.make("", steps=dc.steps, s=dc.cosine_s, max_beta=dc.max_beta)
     gen = torch.Generator().manual_seed(tc.seed * 1000 + rank + 7919 * step)
-    lengths = sorted(prepared.buckets)
+    # The windows go to the device once; each step only indexes them.
+    buckets = {k: (x.to(device), e.to(device)) for k, (x, e) in prepared.buckets.items()}
+    lengths = sorted(buckets)
     per_rank_tokens = max(1, tc.tokens // world)
     prog = Progress(tc.steps, "denoiser", log=log, start=step, enabled=rank == 0)
     t0 = time.time()
@@ -229,10 +228,10 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     n_run = 0
     while step < tc.steps:
         length = lengths[int(torch.randint(0, len(lengths), (1,), generator=gen))]
-        xs, es = prepared.buckets[length]
+        xs, es = buckets[length]
         bsz = max(1, min(len(xs), per_rank_tokens // length))
-        idx = torch.randint(0, len(xs), (bsz,), generator=gen)
-        x0, e = xs[idx].to(device), es[idx].to(device)
+        idx = torch.randint(0, len(xs), (bsz,), generator=gen).to(device)
+        x0, e = xs[idx], es[idx]
         lr = tc.lr * min(1.0, (step + 1) / tc.warmup) if tc.warmup else tc.lr
         for g in opt.param_groups:
             g["lr"] = lr
@@ -310,13 +309,8 @@ def plot_loss(history: list[dict], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def history_json(history: list[dict]) -> str:
-    return json.dumps(history)
-
-
 def model_config_for(tc: TrainConfig, dcfg: DenoiserConfig, enc_cfg, max_frames: int) -> ModelConfig:
     cfg = preset(tc.model_preset)
-    cfg.preset = tc.model_preset
     cfg.prosody_encoder = enc_cfg
     cfg.denoiser = dcfg
     cfg.diffusion.cond_drop_prob = tc.cond_drop_prob

@@ -144,7 +144,7 @@ def pretrain(cfg: EcapaConfig, items: list[Item], steps: int, batch: int, lr: fl
     gm, gs = torch.from_numpy(g_mean), torch.from_numpy(g_std)
 
     def batch_of(idx: np.ndarray):
-        fbs, meas, sets, smask, voices, vmask = [], [], [], [], [], []
+        fbs, meas, sets, smask, voices = [], [], [], [], []
         for i in idx:
             it = items[i]
             fb, m = _crop(it, rng)
