@@ -101,6 +101,8 @@ fn bench_guided_step(c: &mut Criterion) {
             kind: SamplerKind::Ddim { eta: 0.0 },
             guidance: 2.5,
             noise: &noise,
+            inpaint: None,
+            observer: None,
         };
         g.bench_function(name, |b| {
             b.iter(|| {

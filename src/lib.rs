@@ -25,6 +25,7 @@ pub use s2m_gpu as gpu;
 use s2m_core::diffusion::Sampler;
 use s2m_core::diffusion::cpu::CpuSampler;
 use s2m_core::pipeline::{AudioInput, GenerateOptions, Model, Motion};
+use s2m_core::windowed::MotionChunk;
 
 /// The facade's error: a core (CPU path) or a GPU error.
 #[derive(Debug, thiserror::Error)]
@@ -140,6 +141,40 @@ impl Generator {
         &self.description
     }
 
+    /// Start a streaming generation: push audio chunks at `sample_rate` (any rate, mono) as
+    /// they arrive, get motion chunks back as windows complete ([`s2m_core::windowed`]).
+    /// `opts.window` and `opts.observer` apply; memory stays bounded however long the stream.
+    ///
+    /// ```no_run
+    /// # fn main() -> Result<(), s2m::Error> {
+    /// let mut generator = s2m::Generator::new(s2m::bundled_model()?, s2m::Device::Auto)?;
+    /// let opts = s2m::core::pipeline::GenerateOptions::default();
+    /// let mut stream = generator.stream(&opts, 48_000)?;
+    /// # let microphone_chunks: Vec<Vec<f32>> = vec![];
+    /// for chunk in microphone_chunks {
+    ///     for motion in stream.push(&chunk)? {
+    ///         println!("frames {}..{}", motion.start, motion.start + motion.data.dim().1);
+    ///     }
+    /// }
+    /// let tail = stream.finish()?;
+    /// # Ok(()) }
+    /// ```
+    pub fn stream(&mut self, opts: &GenerateOptions, sample_rate: u32) -> Result<Stream<'_>> {
+        let Generator { model, backend, .. } = self;
+        let streamer = s2m_core::windowed::Streamer::new(model, opts)?;
+        let resampler = s2m_core::audio::StreamingResampler::new(sample_rate, s2m_core::audio::SAMPLE_RATE)?;
+        let sampler = match backend {
+            Backend::Cpu => StreamSampler::Cpu(CpuSampler::new(&model.denoiser)),
+            Backend::Gpu(g) => StreamSampler::Gpu(g.as_mut()),
+        };
+        Ok(Stream {
+            streamer,
+            resampler,
+            sampler,
+            buf: Vec::new(),
+        })
+    }
+
     /// Audio in, motion out (see [`s2m_core::pipeline::generate`]).
     pub fn generate(&mut self, input: &AudioInput<'_>, opts: &GenerateOptions) -> Result<Motion> {
         match &mut self.backend {
@@ -152,5 +187,76 @@ impl Generator {
                 Ok(s2m_core::pipeline::generate(&self.model, input, opts, sampler)?)
             }
         }
+    }
+}
+
+enum StreamSampler<'g> {
+    Cpu(CpuSampler<'g>),
+    Gpu(&'g mut s2m_gpu::GpuSampler),
+}
+
+impl StreamSampler<'_> {
+    fn get(&mut self) -> &mut dyn Sampler {
+        match self {
+            StreamSampler::Cpu(c) => c,
+            StreamSampler::Gpu(g) => *g,
+        }
+    }
+}
+
+/// A streaming generation ([`Generator::stream`]): audio chunks in, motion chunks out.
+pub struct Stream<'g> {
+    streamer: s2m_core::windowed::Streamer<'g>,
+    resampler: s2m_core::audio::StreamingResampler,
+    sampler: StreamSampler<'g>,
+    buf: Vec<f32>,
+}
+
+impl std::fmt::Debug for Stream<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Stream")
+            .field("emitted_frames", &self.streamer.emitted())
+            .finish()
+    }
+}
+
+impl Stream<'_> {
+    /// Push mono samples at the stream's rate; returns the motion chunks that became final
+    /// (frames in order, `[num_samples, n, 129]` each; often none).
+    pub fn push(&mut self, samples: &[f32]) -> Result<Vec<MotionChunk>> {
+        self.buf.clear();
+        self.resampler.push(samples, &mut self.buf);
+        let mut out = Vec::new();
+        let buf = std::mem::take(&mut self.buf);
+        let r = self.streamer.push(&buf, self.sampler.get(), &mut |c| {
+            out.push(c);
+            Ok(())
+        });
+        self.buf = buf;
+        r?;
+        Ok(out)
+    }
+
+    /// The audio has ended: the remaining motion chunks.
+    pub fn finish(mut self) -> Result<Vec<MotionChunk>> {
+        self.buf.clear();
+        self.resampler.finish(&mut self.buf);
+        let mut out = Vec::new();
+        let buf = std::mem::take(&mut self.buf);
+        let sampler = self.sampler.get();
+        self.streamer.push(&buf, sampler, &mut |c| {
+            out.push(c);
+            Ok(())
+        })?;
+        self.streamer.finish(sampler, &mut |c| {
+            out.push(c);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Motion frames handed out so far.
+    pub fn emitted_frames(&self) -> usize {
+        self.streamer.emitted()
     }
 }

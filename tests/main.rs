@@ -2,6 +2,8 @@
 //! GPU path gives the same motion. One binary; GPU cases skip with a printed reason when no
 //! adapter exists, unless `S2M_REQUIRE_GPU=1` (CI) turns that into a failure.
 
+mod windowed;
+
 use std::path::PathBuf;
 
 use s2m::core::diffusion::SamplerKind;

@@ -6,6 +6,10 @@ use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+mod batch;
+mod outputs;
+mod progress;
+
 use anyhow::{Context, Result, bail};
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use ndarray::{Array1, Array3, Array4, ArrayD, Axis, Ix1};
@@ -13,7 +17,9 @@ use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 
 use s2m::core::audio::Downmix;
 use s2m::core::diffusion::SamplerKind;
+use s2m::core::export::Skeleton;
 use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
+use s2m::core::windowed::WindowOptions;
 use s2m::{Device, Generator};
 
 #[derive(Parser, Debug)]
@@ -32,11 +38,14 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Generate motion [frames, 129] (or [samples, frames, 129]) from a WAV file.
+    /// Generate motion from an audio file: .npy/.npz/.bvh/.glb/.json/.html outputs.
     Generate(GenerateArgs),
+    /// Generate for every audio file in a folder or list; skips done outputs, carries on past
+    /// bad inputs and lists the failures at the end (exit 1 if any).
+    Batch(BatchArgs),
     /// Write the raw Kaldi log-mel fbank [frames, 80] (16 kHz, before gcmvn).
     Fbank {
-        /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
+        /// Input audio: WAV, FLAC, MP3 or OGG/Vorbis, any rate, any channels.
         audio: PathBuf,
         /// Output .npy: [frames, 80] float32.
         #[arg(short, long)]
@@ -45,9 +54,9 @@ enum Command {
         #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
         downmix: DownmixArg,
     },
-    /// Write the prosody vector (length E) the encoder computes for a WAV file.
+    /// Write the prosody vector (length E) the encoder computes for an audio file.
     Prosody {
-        /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
+        /// Input audio: WAV, FLAC, MP3 or OGG/Vorbis, any rate, any channels.
         audio: PathBuf,
         /// Model file (.safetensors written by weights-export). Without it, the demo model
         /// bundled in this binary (`s2m info` describes it).
@@ -73,19 +82,39 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct GenerateArgs {
-    /// Input WAV (8/16/24/32-bit PCM or 32-bit float, any rate, any channels).
+    /// Input audio: WAV, FLAC, MP3 or OGG/Vorbis, any sample rate, any channels, any length.
     audio: PathBuf,
+    /// Output file(s), format by extension, repeatable: .npy (raw [frames, 129] float32, or
+    /// [samples, frames, 129] with --num-samples > 1), .npz (BEAT2/SMPL-X poses [T, 165]),
+    /// .bvh (Blender), .glb (glTF 2.0 skeleton animation), .json (per-frame quaternions),
+    /// .html (a self-contained 3D preview with the audio). With --num-samples K > 1 every
+    /// format but .npy writes K files, NAME-0.EXT … NAME-(K-1).EXT.
+    #[arg(short, long, required = true)]
+    output: Vec<PathBuf>,
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Injected noise .npy: x_T [frames, 129], or [K+1, frames, 129] = x_T then each step's z
+    /// (audio that fits one window only).
+    #[arg(long)]
+    noise: Option<PathBuf>,
+    /// Prosody vector .npy (length E) to use instead of the encoder's output (every window).
+    #[arg(long)]
+    prosody: Option<PathBuf>,
+}
+
+/// Options shared by `generate` and `batch`.
+#[derive(clap::Args, Debug)]
+struct CommonArgs {
     /// Model file (.safetensors written by weights-export). Without it, the demo model
     /// bundled in this binary (`s2m info` describes it).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Output .npy: [frames, 129] float32, or [samples, frames, 129] with --num-samples > 1.
-    #[arg(short, long)]
-    output: PathBuf,
     /// Diffusion steps kept (DDPM default: all 1000; DDIM default: 50).
     #[arg(long)]
     steps: Option<usize>,
-    #[arg(long, value_enum, default_value_t = SamplerArg::Ddpm)]
+    /// The reverse process. The default, DDIM with 50 steps, was chosen by measurement on the
+    /// bundled model (README "Choosing the sampler").
+    #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
     sampler: SamplerArg,
     /// DDIM η (default 0 = deterministic); only with --sampler ddim.
     #[arg(long, allow_hyphen_values = true)]
@@ -96,15 +125,17 @@ struct GenerateArgs {
     /// Seed of the portable noise generator (sample b uses seed + b).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Number of motion samples for the same audio.
+    /// Number of motion samples for the same audio (different noise each).
     #[arg(long, default_value_t = 1)]
     num_samples: usize,
-    /// Injected noise .npy: x_T [frames, 129], or [K+1, frames, 129] = x_T then each step's z.
+    /// Window length in seconds for long audio (default: the model's maximum, 10 s for the
+    /// bundled model). Audio up to one window is one sampling call.
     #[arg(long)]
-    noise: Option<PathBuf>,
-    /// Prosody vector .npy (length E) to use instead of the encoder's output.
-    #[arg(long)]
-    prosody: Option<PathBuf>,
+    window: Option<f64>,
+    /// Seconds each window shares with the previous one (inpainted seam, then an 8-frame
+    /// crossfade).
+    #[arg(long, default_value_t = 1.0)]
+    overlap: f64,
     /// Where to run the sampler. auto: a hardware GPU if there is one, else the CPU.
     /// gpu: any adapter, a software one (lavapipe) included.
     #[arg(long, value_enum, default_value_t = DeviceArg::Auto)]
@@ -112,6 +143,33 @@ struct GenerateArgs {
     /// How channels become mono.
     #[arg(long, value_enum, default_value_t = DownmixArg::Average)]
     downmix: DownmixArg,
+    /// SMPL-X model file (SMPLX_NEUTRAL.npz, user-supplied, licensed by its owners): exact
+    /// rest-pose offsets and the mean hand for .bvh/.glb/.json/.html. Without it, a skeleton of
+    /// our own making with SMPL-X-like proportions.
+    #[arg(long)]
+    smplx_model: Option<PathBuf>,
+    /// No progress bar (it is also off when stderr is not a terminal).
+    #[arg(short, long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct BatchArgs {
+    /// A directory (every audio file in it: .wav .flac .mp3 .ogg .oga) or a text file listing
+    /// one audio path per line (blank lines and lines starting with # are skipped; relative
+    /// paths are relative to the list's folder).
+    input: PathBuf,
+    /// Folder for the outputs: OUT_DIR/<input stem>.<format>.
+    #[arg(long)]
+    out_dir: PathBuf,
+    /// Output formats (extensions), comma-separated or repeated.
+    #[arg(long, value_delimiter = ',', default_value = "npy")]
+    format: Vec<String>,
+    /// Regenerate outputs that already exist (default: skip an input whose outputs all exist).
+    #[arg(long)]
+    overwrite: bool,
+    #[command(flatten)]
+    common: CommonArgs,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -147,7 +205,12 @@ impl From<DownmixArg> for Downmix {
 fn main() -> ExitCode {
     quiet_headless_vulkan();
     let cli = Cli::parse();
-    if let Command::Generate(g) = &cli.command
+    let common = match &cli.command {
+        Command::Generate(g) => Some(&g.common),
+        Command::Batch(b) => Some(&b.common),
+        _ => None,
+    };
+    if let Some(g) = common
         && g.eta.is_some()
         && g.sampler != SamplerArg::Ddim
     {
@@ -164,7 +227,9 @@ fn main() -> ExitCode {
         1 => "info",
         _ => "debug",
     };
-    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level))
+    // symphonia logs every failed format probe at error level; our own error says it once.
+    let filter = format!("{level},symphonia=off");
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(filter))
         .format_timestamp(None)
         .init();
     match run(cli) {
@@ -197,7 +262,7 @@ fn quiet_headless_vulkan() {
 
 /// The cause chain on one line, joined by ": ", skipping a cause whose text the message
 /// before it already contains (library errors often repeat their source in their own text).
-fn one_line(e: &anyhow::Error) -> String {
+pub(crate) fn one_line(e: &anyhow::Error) -> String {
     let mut out = String::new();
     for cause in e.chain() {
         let text = cause.to_string();
@@ -220,18 +285,19 @@ fn is_broken_pipe(e: &anyhow::Error) -> bool {
 fn run(cli: Cli) -> Result<()> {
     // Refuse an output path that cannot receive the file before any work is done
     // (`write_npy_atomic` checks again at write time).
-    let output = match &cli.command {
-        Command::Generate(a) => Some(&a.output),
-        Command::Fbank { output, .. } | Command::Prosody { output, .. } => Some(output),
-        Command::Info { .. } => None,
+    let outputs: Vec<&PathBuf> = match &cli.command {
+        Command::Generate(a) => a.output.iter().collect(),
+        Command::Fbank { output, .. } | Command::Prosody { output, .. } => vec![output],
+        Command::Batch(_) | Command::Info { .. } => vec![],
     };
-    if let Some(o) = output {
+    for o in outputs {
         check_output_path(o)?;
     }
     match cli.command {
         Command::Generate(args) => generate(args),
+        Command::Batch(args) => batch::run(args),
         Command::Fbank { audio, output, downmix } => {
-            let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
+            let wave = s2m::core::audio::read_audio(&audio, downmix.into())?;
             // Read errors name the file already; the content checks after it do not.
             let feats = s2m::core::audio::fbank_from_waveform(&wave).with_context(|| audio.display().to_string())?;
             write_npy_atomic(&output, &feats)
@@ -243,7 +309,7 @@ fn run(cli: Cli) -> Result<()> {
             downmix,
         } => {
             let model = load_model(model.as_deref())?;
-            let wave = s2m::core::audio::read_wav(&audio, downmix.into())?;
+            let wave = s2m::core::audio::read_audio(&audio, downmix.into())?;
             // Read errors name the file already; the resampling and content checks do not.
             let e = s2m::core::audio::resample_to_16k(&wave)
                 .and_then(|w| model.prosody(&w))
@@ -262,22 +328,58 @@ fn load_model(path: Option<&Path>) -> Result<Model> {
     }
 }
 
-fn generate(a: GenerateArgs) -> Result<()> {
-    let model = load_model(a.model.as_deref())?;
-    let mut opts = GenerateOptions {
-        sampler: match a.sampler {
+/// Options, device and generator from the shared flags.
+pub(crate) fn setup(c: &CommonArgs) -> Result<(Generator, GenerateOptions, Skeleton)> {
+    let model = load_model(c.model.as_deref())?;
+    let fps = f64::from(model.config.motion.fps);
+    let to_frames = |secs: f64, what: &str| -> Result<usize> {
+        if !(secs.is_finite() && secs > 0.0 && secs * fps < 1e9) {
+            bail!("--{what} {secs} must be a positive number of seconds");
+        }
+        Ok((secs * fps).round() as usize)
+    };
+    let window = WindowOptions {
+        window: c.window.map(|w| to_frames(w, "window")).transpose()?,
+        overlap: to_frames(c.overlap, "overlap")?,
+        ..WindowOptions::default()
+    };
+    let mut window = window;
+    window.crossfade = window.crossfade.min(window.overlap.saturating_sub(1));
+    window.resolve(&model)?;
+    let opts = GenerateOptions {
+        sampler: match c.sampler {
             SamplerArg::Ddpm => SamplerKind::Ddpm,
             SamplerArg::Ddim => SamplerKind::Ddim {
-                eta: a.eta.unwrap_or(0.0),
+                eta: c.eta.unwrap_or(0.0),
             },
         },
-        steps: a.steps,
-        guidance: a.guidance,
-        seed: a.seed,
-        num_samples: a.num_samples,
-        downmix: a.downmix.into(),
+        steps: c.steps,
+        guidance: c.guidance,
+        seed: c.seed,
+        num_samples: c.num_samples,
+        downmix: c.downmix.into(),
+        window,
         ..GenerateOptions::default()
     };
+    // Checked before the device starts: a bad --steps should not wait for a GPU.
+    model.schedule(&opts)?;
+    let skeleton = match &c.smplx_model {
+        Some(p) => Skeleton::from_smplx_model(p)?,
+        None => Skeleton::default_smplx_like(),
+    };
+    let device = match c.device {
+        DeviceArg::Cpu => Device::Cpu,
+        DeviceArg::Gpu => Device::Gpu,
+        DeviceArg::Auto => Device::Auto,
+    };
+    let generator = Generator::new(model, device)?;
+    log::info!("sampling on {}", generator.backend_description());
+    Ok((generator, opts, skeleton))
+}
+
+fn generate(a: GenerateArgs) -> Result<()> {
+    let plan = outputs::Plan::new(&a.output, a.common.num_samples)?;
+    let (mut generator, mut opts, skeleton) = setup(&a.common)?;
     if let Some(p) = &a.prosody {
         let e: Array1<f32> = read_npy(p)?
             .into_dimensionality::<Ix1>()
@@ -286,25 +388,18 @@ fn generate(a: GenerateArgs) -> Result<()> {
     }
     if let Some(p) = &a.noise {
         let (x_t, z) = split_noise(read_npy(p)?).with_context(|| p.display().to_string())?;
-        if a.num_samples != 1 {
+        if a.common.num_samples != 1 {
             bail!("{}: --noise holds one sample's noise; use --num-samples 1", p.display());
         }
         opts.noise_x_t = Some(x_t);
         opts.noise_z = z;
     }
-    let device = match a.device {
-        DeviceArg::Cpu => Device::Cpu,
-        DeviceArg::Gpu => Device::Gpu,
-        DeviceArg::Auto => Device::Auto,
-    };
-    let mut generator = Generator::new(model, device)?;
-    log::info!("sampling on {}", generator.backend_description());
-    let motion = generator.generate(&AudioInput::Path(&a.audio), &opts)?;
-    if a.num_samples == 1 {
-        write_npy_atomic(&a.output, &motion.data.index_axis(Axis(0), 0))
-    } else {
-        write_npy_atomic(&a.output, &motion.data)
-    }
+    let bar = progress::Bar::new(a.common.quiet, &a.audio);
+    opts.observer = bar.observer();
+    let motion = generator.generate(&AudioInput::Path(&a.audio), &opts);
+    bar.finish();
+    let motion = motion?;
+    plan.write(&motion, &a.audio, &skeleton, opts.downmix)
 }
 
 /// `[N, 129]` → x_T only; `[K+1, N, 129]` → x_T and K step draws. Both become batch 1.
@@ -370,7 +465,7 @@ fn read_npy(path: &Path) -> Result<ArrayD<f32>> {
 /// Refuse an output path that cannot receive a file before doing any work: a directory (or a
 /// path ending in `/`), or an existing non-regular file (a device or FIFO would be replaced by
 /// the rename, not written to).
-fn check_output_path(path: &Path) -> Result<()> {
+pub(crate) fn check_output_path(path: &Path) -> Result<()> {
     if path.file_name().is_none() || path.as_os_str().to_string_lossy().ends_with('/') {
         bail!("{}: output must be a file path, not a directory", path.display());
     }
@@ -390,7 +485,7 @@ fn check_output_path(path: &Path) -> Result<()> {
 
 /// Write an array as .npy to a temporary file beside `path`, then rename it into place, so a
 /// failure never leaves a partial output.
-fn write_npy_atomic<A, D>(path: &Path, arr: &ndarray::ArrayBase<A, D>) -> Result<()>
+pub(crate) fn write_npy_atomic<A, D>(path: &Path, arr: &ndarray::ArrayBase<A, D>) -> Result<()>
 where
     A: ndarray::Data<Elem = f32>,
     D: ndarray::Dimension,

@@ -392,7 +392,7 @@ fn bad_inputs_fail_cleanly_without_output() {
     // (file, the file named, the problem named)
     for (wav, name, problem) in [
         (&truncated, "truncated.wav", "truncated: header says"),
-        (&not_audio, "notes.wav", "not a valid WAV file"),
+        (&not_audio, "notes.wav", "not a supported audio file"),
         (&empty, "empty.wav", "no samples"),
     ] {
         let r = generate(wav, &model(), &out, QUICK);
@@ -428,7 +428,12 @@ fn unknown_flag_is_a_usage_error() {
 fn eta_without_ddim_is_a_usage_error() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("m.npy");
-    let r = generate(Path::new("x.wav"), &model(), &out, &[("--eta", "0.5")]);
+    let r = generate(
+        Path::new("x.wav"),
+        &model(),
+        &out,
+        &[("--sampler", "ddpm"), ("--eta", "0.5")],
+    );
     assert_eq!(r.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&r.stderr).contains("--eta applies to --sampler ddim only"));
     assert!(!out.exists());
@@ -567,12 +572,18 @@ fn hostile_audio_and_arguments_fail_before_allocating() {
     bytes[40..44].copy_from_slice(&(10 * 3600 * 16000 * 2u32).to_le_bytes());
     let ten_h = dir.path().join("ten_hours.wav");
     std::fs::write(&ten_h, &bytes).unwrap();
-    for r in [
-        generate(&ten_h, &model(), &out, QUICK),
-        s2m(&["fbank", p(&ten_h), "-o", p(&out)]),
+    // generate streams long audio, so it finds the file truncated; fbank reads whole files and
+    // refuses the claimed length.
+    for (r, why) in [
+        (generate(&ten_h, &model(), &out, QUICK), "truncated"),
+        (s2m(&["fbank", p(&ten_h), "-o", p(&out)]), "too long"),
     ] {
         assert_clean_failure(&r, "ten_hours.wav", &out);
-        assert!(String::from_utf8_lossy(&r.stderr).contains("too long"));
+        assert!(
+            String::from_utf8_lossy(&r.stderr).contains(why),
+            "{}",
+            String::from_utf8_lossy(&r.stderr)
+        );
     }
 
     // 640000 samples at 1 Hz would resample to 1.02e10 samples (41 GB) and abort.

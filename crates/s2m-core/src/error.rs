@@ -13,7 +13,8 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
-    /// A file that is not a WAV we can read (truncated, corrupt, unsupported encoding).
+    /// An audio file we cannot read (not a supported format, truncated, corrupt, unsupported
+    /// encoding, a lying header).
     #[error("{path}: {msg}")]
     Audio { path: PathBuf, msg: String },
     /// Audio that decodes but cannot be used (empty, shorter than one fbank frame, too long).
@@ -35,6 +36,9 @@ pub enum Error {
     /// A failure of a compute backend that implements [`crate::diffusion::Sampler`].
     #[error("backend: {0}")]
     Backend(String),
+    /// The caller's progress observer asked to stop.
+    #[error("cancelled {0}")]
+    Cancelled(String),
 }
 
 /// `Result` with [`Error`].

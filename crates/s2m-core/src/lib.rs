@@ -15,11 +15,13 @@ pub mod config;
 pub mod diffusion;
 pub mod ecapa_tdnn;
 pub mod error;
+pub mod export;
 pub mod mdm;
 pub mod noise;
 pub mod ops;
 pub mod pipeline;
 pub mod testing;
 pub mod weights;
+pub mod windowed;
 
 pub use error::{Error, Result};

@@ -6,8 +6,9 @@
 //! ```
 //!
 //! The sampler is a parameter ([`crate::diffusion::Sampler`]), so this module is the same for
-//! every backend. Frame count: `N = samples_16k · fps / 16000` (integer division), which must
-//! lie in `1..=max_frames` of the model (longer audio needs windowed generation, a later feature).
+//! every backend. Frame count: `N = samples_16k · fps / 16000` (integer division), at least 1.
+//! Audio that fits one window (by default the model's `max_frames`) is one sampling call;
+//! longer audio goes through [`crate::windowed`] (overlapping windows, inpainted seams).
 
 use std::path::{Path, PathBuf};
 
@@ -21,6 +22,8 @@ use crate::ecapa_tdnn::EcapaTdnn;
 use crate::error::{Error, Result};
 use crate::mdm::Mdm;
 use crate::weights::WeightsFile;
+use crate::windowed::{self, MotionChunk, ProgressObserver, WindowOptions};
+use std::sync::Arc;
 
 /// A loaded model file: both networks, the normalisation statistics and the config.
 #[derive(Debug)]
@@ -165,7 +168,8 @@ pub const MAX_NUM_SAMPLES: usize = 256;
 /// Where the audio comes from.
 #[derive(Clone, Debug)]
 pub enum AudioInput<'a> {
-    /// A WAV file on disk (decoded with hound; mono by [`GenerateOptions::downmix`]).
+    /// An audio file on disk: WAV (hound), FLAC, MP3, OGG/Vorbis (symphonia); mono by
+    /// [`GenerateOptions::downmix`]. Files longer than one window are decoded as a stream.
     Path(&'a Path),
     /// Mono f32 samples in [-1, 1] at any sample rate (resampled to 16 kHz).
     Samples { samples: &'a [f32], sample_rate: u32 },
@@ -195,6 +199,10 @@ pub struct GenerateOptions {
     pub prosody: Option<Array1<f32>>,
     /// How multi-channel audio becomes mono.
     pub downmix: Downmix,
+    /// How audio longer than one window is cut (window, overlap, crossfade).
+    pub window: WindowOptions,
+    /// Told after every diffusion step (of every window); can cancel.
+    pub observer: Option<Arc<dyn ProgressObserver>>,
 }
 
 impl Default for GenerateOptions {
@@ -209,6 +217,8 @@ impl Default for GenerateOptions {
             noise_z: None,
             prosody: None,
             downmix: Downmix::Average,
+            window: WindowOptions::default(),
+            observer: None,
         }
     }
 }
@@ -244,7 +254,7 @@ impl Motion {
 pub fn load_16k(input: &AudioInput<'_>, downmix: Downmix) -> Result<Vec<f32>> {
     match input {
         AudioInput::Path(p) => {
-            let w = audio::read_wav(p, downmix)?;
+            let w = audio::read_audio(p, downmix)?;
             audio::resample_to_16k(&w)
         }
         AudioInput::Samples { samples, sample_rate } => {
@@ -257,7 +267,13 @@ pub fn load_16k(input: &AudioInput<'_>, downmix: Downmix) -> Result<Vec<f32>> {
     }
 }
 
-/// Run the whole pipeline with the given sampler backend.
+/// Most values one [`generate`] call returns (`num_samples · frames · 129`): 2^28 (1 GiB of
+/// f32, e.g. 1 sample of 5.7 hours). Checked from the audio's length before decoding; stream
+/// longer jobs through [`crate::windowed::Streamer`], which holds one window at a time.
+pub const MAX_OUTPUT_VALUES: u128 = 1 << 28;
+
+/// Run the whole pipeline with the given sampler backend. Audio longer than one window is
+/// generated window by window ([`crate::windowed`]); a file is then decoded as a stream.
 pub fn generate(
     model: &Model,
     input: &AudioInput<'_>,
@@ -270,46 +286,58 @@ pub fn generate(
             opts.num_samples
         )));
     }
-    // The step count is checked (and the schedule built) before any audio work.
+    // The step count and window are checked (and the schedule built) before any audio work.
     let schedule = model.schedule(opts)?;
-    // Refuse audio longer than the model's max_frames from its length alone, before decoding
-    // or resampling it (an hours-long file would otherwise cost gigabytes first).
+    let (window, _, _) = opts.window.resolve(model)?;
+    if let Some(e) = &opts.prosody {
+        check_prosody(model, e)?;
+    }
+    // The length the header claims (a file) or the slice has, checked before decoding.
     let (what, claimed) = match input {
         AudioInput::Path(p) => {
-            let h = audio::read_wav_header(p)?;
-            (format!("{}: ", p.display()), Some((h.frames, h.sample_rate)))
+            let info = audio::probe_audio(p)?;
+            (format!("{}: ", p.display()), info.frames.map(|n| (n, info.sample_rate)))
         }
         AudioInput::Samples { samples, sample_rate } => (
             String::new(),
             Some((samples.len() as u64, *sample_rate)).filter(|_| *sample_rate > 0),
         ),
     };
-    if let Some((n, rate)) = claimed {
-        let n16 = (u128::from(n) * u128::from(audio::SAMPLE_RATE)).div_ceil(u128::from(rate));
-        check_frames(model, &what, n16, true)?;
+    // A file of unknown length (an untagged stream) is decoded as a stream.
+    if matches!(input, AudioInput::Path(_)) && claimed.is_none() {
+        return generate_windowed(model, input, opts, sampler, None);
+    }
+    let claimed16 =
+        claimed.map(|(n, rate)| (u128::from(n) * u128::from(audio::SAMPLE_RATE)).div_ceil(u128::from(rate)));
+    if let Some(n16) = claimed16 {
+        check_output_size(model, &what, n16, opts.num_samples)?;
+    }
+    let claimed_frames = claimed16.map(|n| n * u128::from(model.config.motion.fps) / u128::from(audio::SAMPLE_RATE));
+    if claimed_frames.is_some_and(|f| f > window as u128) {
+        return generate_windowed(model, input, opts, sampler, claimed16);
     }
     let wave = load_16k(input, opts.downmix)?;
-    let frames = check_frames(model, &what, wave.len() as u128, false)?;
+    let frames = check_frames(model, &what, wave.len() as u128)?;
+    if frames > window {
+        return generate_windowed(
+            model,
+            &AudioInput::Samples {
+                samples: &wave,
+                sample_rate: audio::SAMPLE_RATE,
+            },
+            opts,
+            sampler,
+            None,
+        );
+    }
     let prosody = match &opts.prosody {
-        Some(e) => {
-            let want = model.config.denoiser.prosody_dim;
-            if e.len() != want {
-                return Err(Error::InvalidArgument(format!(
-                    "prosody vector has {} values, the model wants {want}",
-                    e.len()
-                )));
-            }
-            if e.iter().any(|v| !v.is_finite()) {
-                return Err(Error::NonFinite("prosody vector".into()));
-            }
-            e.clone()
-        }
+        Some(e) => e.clone(),
         None => model.prosody(&wave)?,
     };
     let b = opts.num_samples;
     let prosody_batch = prosody
         .broadcast((b, prosody.len()))
-        .expect("broadcast of a row")
+        .ok_or_else(|| Error::Backend("prosody broadcast".into()))?
         .to_owned();
     let guidance = opts.guidance.unwrap_or(model.config.diffusion.guidance_scale);
     let noise = Noise {
@@ -317,6 +345,7 @@ pub fn generate(
         x_t: opts.noise_x_t.clone(),
         z: opts.noise_z.clone(),
     };
+    let step_observer = opts.observer.as_ref().map(|o| SingleWindow(o.as_ref()));
     let req = SampleRequest {
         prosody: prosody_batch.view(),
         frames,
@@ -324,41 +353,128 @@ pub fn generate(
         kind: opts.sampler,
         guidance,
         noise: &noise,
+        inpaint: None,
+        observer: step_observer.as_ref().map(|o| o as &dyn crate::diffusion::StepObserver),
     };
     let x0 = sampler.sample(&req)?;
     let data = denormalise(&x0, &model.motion_mean, &model.motion_std);
     if data.iter().any(|v| !v.is_finite()) {
         return Err(Error::NonFinite("generated motion contains NaN or infinity".into()));
     }
-    Ok(Motion {
+    Ok(motion_of(model, data, prosody))
+}
+
+/// The windowed path of [`generate`]: decode as a stream (a file) or read the slice in chunks,
+/// collect the chunks.
+fn generate_windowed(
+    model: &Model,
+    input: &AudioInput<'_>,
+    opts: &GenerateOptions,
+    sampler: &mut dyn Sampler,
+    total16: Option<u128>,
+) -> Result<Motion> {
+    let mut chunks: Vec<MotionChunk> = Vec::new();
+    let mut emit = |c: MotionChunk| -> Result<()> {
+        chunks.push(c);
+        Ok(())
+    };
+    let total = total16.and_then(|n| u64::try_from(n).ok());
+    let prosody = match input {
+        AudioInput::Path(p) => {
+            let mut src = audio::Stream16k::open(p, opts.downmix)?;
+            let mut read = |buf: &mut Vec<f32>, max: usize| src.next_chunk(buf, max);
+            windowed::generate_from_source(model, opts, total, &mut read, sampler, &mut emit)?
+        }
+        AudioInput::Samples { samples, sample_rate } => {
+            let mut rs = audio::StreamingResampler::new(*sample_rate, audio::SAMPLE_RATE)?;
+            let mut pos = 0usize;
+            let mut finished = false;
+            let mut read = |buf: &mut Vec<f32>, max: usize| -> Result<usize> {
+                // Feed the resampler slices of the input until it yields output (or ends).
+                while buf.is_empty() && !finished {
+                    if pos < samples.len() {
+                        let end = (pos + max).min(samples.len());
+                        rs.push(&samples[pos..end], buf);
+                        pos = end;
+                    } else {
+                        rs.finish(buf);
+                        finished = true;
+                    }
+                }
+                Ok(buf.len())
+            };
+            windowed::generate_from_source(model, opts, total, &mut read, sampler, &mut emit)?
+        }
+    };
+    let data = windowed::collect(&chunks, opts.num_samples, model.config.motion.dim);
+    Ok(motion_of(model, data, prosody))
+}
+
+fn motion_of(model: &Model, data: Array3<f32>, prosody: Array1<f32>) -> Motion {
+    Motion {
         data,
         fps: model.config.motion.fps,
         smplx_joints: model.config.motion.smplx_joints.clone(),
         joint_names: model.config.motion.joint_names.clone(),
         prosody,
-    })
+    }
 }
 
-/// Motion frames for `n16` samples at 16 kHz, or the "too short" / "too long" error (prefixed by
-/// `what`, the file). With `upper_only`, only the length limit is checked (`n16` is the length
-/// a header claims).
-fn check_frames(model: &Model, what: &str, n16: u128, upper_only: bool) -> Result<usize> {
+/// A caller-supplied prosody vector must have the model's length and be finite.
+pub(crate) fn check_prosody(model: &Model, e: &Array1<f32>) -> Result<()> {
+    let want = model.config.denoiser.prosody_dim;
+    if e.len() != want {
+        return Err(Error::InvalidArgument(format!(
+            "prosody vector has {} values, the model wants {want}",
+            e.len()
+        )));
+    }
+    if e.iter().any(|v| !v.is_finite()) {
+        return Err(Error::NonFinite("prosody vector".into()));
+    }
+    Ok(())
+}
+
+/// [`ProgressObserver`] as a single-window [`crate::diffusion::StepObserver`].
+struct SingleWindow<'a>(&'a dyn ProgressObserver);
+
+impl crate::diffusion::StepObserver for SingleWindow<'_> {
+    fn step(&self, done: usize, total: usize) -> std::ops::ControlFlow<()> {
+        self.0.progress(&windowed::Progress {
+            window: 0,
+            windows: Some(1),
+            step: done,
+            steps: total,
+        })
+    }
+}
+
+/// Refuse a generation whose output (`num_samples · frames · 129` values) would exceed
+/// [`MAX_OUTPUT_VALUES`], from the audio's claimed 16 kHz length.
+fn check_output_size(model: &Model, what: &str, n16: u128, batch: usize) -> Result<()> {
     let fps = model.config.motion.fps;
-    let max = model.config.motion.max_frames;
     let frames = n16 * u128::from(fps) / u128::from(audio::SAMPLE_RATE);
-    if frames == 0 && !upper_only {
+    let values = frames * batch as u128 * model.config.motion.dim as u128;
+    if values > MAX_OUTPUT_VALUES {
+        return Err(Error::AudioContent(format!(
+            "{what}audio too long for one call: {:.1} min × {batch} samples gives {values} motion values (limit {MAX_OUTPUT_VALUES}); stream it with windowed::Streamer",
+            n16 as f64 / f64::from(audio::SAMPLE_RATE) / 60.0
+        )));
+    }
+    Ok(())
+}
+
+/// Motion frames for `n16` samples at 16 kHz, or the "too short" error (prefixed by `what`,
+/// the file).
+fn check_frames(model: &Model, what: &str, n16: u128) -> Result<usize> {
+    let fps = model.config.motion.fps;
+    let frames = n16 * u128::from(fps) / u128::from(audio::SAMPLE_RATE);
+    if frames == 0 {
         return Err(Error::AudioContent(format!(
             "{what}audio too short: {n16} samples at 16 kHz give 0 motion frames at {fps} fps"
         )));
     }
-    if frames > max as u128 {
-        return Err(Error::AudioContent(format!(
-            "{what}audio too long: {:.2} s gives {frames} frames, this model generates at most {max} ({:.2} s); windowed generation of longer audio is not implemented yet",
-            n16 as f64 / f64::from(audio::SAMPLE_RATE),
-            max as f64 / f64::from(fps)
-        )));
-    }
-    Ok(frames as usize)
+    usize::try_from(frames).map_err(|_| Error::AudioContent(format!("{what}audio too long")))
 }
 
 /// `x0 · std + mean` along the last axis.

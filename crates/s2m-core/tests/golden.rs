@@ -1,4 +1,5 @@
-//! Golden tests: the CPU path against PyTorch fixtures in `tests/fixtures` (one test binary).
+//! Golden tests: the CPU path against PyTorch fixtures in `tests/fixtures`, and the audio
+//! decoders against the files in `crates/s2m-core/tests/fixtures/audio` (one test binary).
 //!
 //! `tests/golden.rs` + `tests/golden/mod.rs` would be ambiguous for `mod golden;` (E0761),
 //! hence the explicit path.

@@ -543,6 +543,28 @@ impl GpuDenoiser {
         Ok(())
     }
 
+    /// Overwrite part of the sample buffer x `[batch, N, 129]`, starting at value `offset`
+    /// (inpainted frames; ordered after the previous submit and before the next, like every
+    /// queue write).
+    pub fn write_x_at(&self, offset: usize, values: &[f32]) -> Result<()> {
+        let ws = self
+            .ws
+            .as_ref()
+            .ok_or_else(|| Error::InvalidArgument("write before ensure".into()))?;
+        let end = offset.checked_add(values.len());
+        let cap = (ws.buffers.x.size() / 4) as usize;
+        if end.is_none_or(|e| e > cap) {
+            return Err(Error::InvalidArgument(format!(
+                "write of {} values at {offset} past the sample buffer ({cap} values)",
+                values.len()
+            )));
+        }
+        self.ctx
+            .queue()
+            .write_buffer(&ws.buffers.x, (offset * 4) as u64, bytemuck::cast_slice(values));
+        Ok(())
+    }
+
     /// x0̂ = denoiser(x_t, t, prosody) for `x_t [B, N, 129]`, `prosody [B, E]` (B sequences,
     /// no CFG duplication): the same contract as [`Mdm::forward`].
     pub fn forward(&mut self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {

@@ -6,7 +6,8 @@
 //! uses), and the step's noise z generated on the host by the portable generator into a
 //! reused Vec (so the same seed gives the same motion on CPU and GPU); then ONE submit
 //! holding `pe[t]` copy → forward over 2B sequences (cond and uncond batched) → CFG + step.
-//! One readback at the end. At most two steps are in flight (the host waits on step j-2), which
+//! With inpainting (windowed generation), each step also writes the pinned frames of x, noised
+//! to the step's level (a few KB). One readback at the end. At most two steps are in flight (the host waits on step j-2), which
 //! bounds the staging memory of the writes without stalling the device.
 
 use std::sync::Arc;
@@ -46,6 +47,8 @@ pub struct GpuSampler {
     /// Host staging for x_T and each step's z, `[B, N, 129]`, reused across steps and calls.
     host: Vec<f32>,
     prosody: Vec<f32>,
+    /// Host staging for one sample's inpainted frames, reused.
+    pinned: Vec<f32>,
 }
 
 impl GpuSampler {
@@ -56,6 +59,7 @@ impl GpuSampler {
             stats: SampleStats::default(),
             host: Vec::new(),
             prosody: Vec::new(),
+            pinned: Vec::new(),
         })
     }
 
@@ -165,6 +169,13 @@ impl GpuSampler {
             for (b, zb) in self.host.chunks_exact_mut(per).enumerate() {
                 req.noise.z_for(b, j, steps, zb)?;
             }
+            if let Some(ip) = &req.inpaint {
+                self.pinned.resize(ip.frames() * dim, 0.0);
+                for b in 0..batch {
+                    ip.apply(req.schedule, j, b, &mut self.pinned);
+                    self.den.write_x_at(b * per, &self.pinned)?;
+                }
+            }
             let index = self.submit_step(&params, t)?;
             let n = ctx.counters().submits - before_step;
             stats.max_submits_per_step = stats.max_submits_per_step.max(n);
@@ -182,6 +193,7 @@ impl GpuSampler {
             }
             in_flight[0] = in_flight[1].take();
             in_flight[1] = Some(index);
+            s2m_core::diffusion::notify(req.observer, steps - j, steps)?;
         }
         let mid = ctx.counters();
         stats.submits = mid.submits - start.submits;

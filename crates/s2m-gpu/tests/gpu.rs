@@ -408,6 +408,8 @@ fn ddim_cfg_request<'a>(
         kind: SamplerKind::Ddim { eta: 0.0 },
         guidance: 2.5,
         noise,
+        inpaint: None,
+        observer: None,
     }
 }
 

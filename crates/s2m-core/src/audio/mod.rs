@@ -1,4 +1,5 @@
-//! Audio front end: WAV decode → mono f32 → 16 kHz → Kaldi fbank → gcmvn (SPEC §1).
+//! Audio front end: decode (WAV, FLAC, MP3, Ogg Vorbis) → mono f32 → 16 kHz → Kaldi fbank →
+//! gcmvn (SPEC §1).
 //!
 //! Conventions:
 //! - A [`Waveform`] holds mono `f32` samples in `[-1, 1]` (full-scale PCM maps to ±1: signed
@@ -14,10 +15,19 @@
 //!   row-major `[frames, 80]`: frame `f` covers samples `160 f .. 160 f + 400`.
 //! - [`gcmvn`] normalises the fbank with the model's global mean/std: `(fbank - mean) / std`.
 //!
-//! Entry points: [`read_wav`] / [`read_wav_bytes`] / [`read_wav_from`], [`resample_to_16k`],
-//! [`load_audio_16k`] (decode + resample), [`fbank`] (16 kHz samples → `[F, 80]`),
-//! [`fbank_from_waveform`] (any rate → `[F, 80]`, what `s2m fbank` calls) and [`gcmvn`].
+//! Entry points:
+//! - decoding any supported file (format found by content; see `decode.rs`): [`AudioReader`]
+//!   (a stream of mono samples at the file's rate), [`Stream16k`] (a stream at 16 kHz: memory
+//!   independent of the file's length), [`read_audio`] (the whole file), [`probe_audio`] (rate,
+//!   channels, length from the header) and [`load_audio_16k`] (whole file, resampled);
+//! - WAV only, through hound: [`read_wav`] / [`read_wav_bytes`] / [`read_wav_from`],
+//!   [`read_wav_header`] (what [`read_audio`] and [`AudioReader`] use for WAV files, bit for bit);
+//! - resampling: [`resample`] / [`resample_to_16k`] (whole signals), [`Resampler`] (a kernel built
+//!   once), [`StreamingResampler`] (chunks in, the same bits out);
+//! - [`fbank`] (16 kHz samples → `[F, 80]`), [`fbank_from_waveform`] (any rate → `[F, 80]`, what
+//!   `s2m fbank` calls) and [`gcmvn`].
 
+mod decode;
 mod fbank;
 mod resample;
 mod wav;
@@ -28,11 +38,15 @@ use ndarray::{Array1, Array2};
 
 use crate::error::{Error, Result};
 
+pub use decode::{AudioInfo, AudioReader, STREAM_BLOCK, Stream16k, probe_audio, read_audio};
 pub use fbank::{
     FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS, PREEMPHASIS, mel_banks,
     num_frames,
 };
-pub use resample::{LOWPASS_FILTER_WIDTH, MAX_KERNEL_COEFFS, MAX_OUTPUT_SAMPLES, ROLLOFF, Resampler, resample};
+pub use resample::{
+    LOWPASS_FILTER_WIDTH, MAX_KERNEL_COEFFS, MAX_OUTPUT_SAMPLES, ROLLOFF, Resampler, STREAM_SLACK, StreamingResampler,
+    resample,
+};
 pub use wav::{MAX_WAV_SAMPLES, WavHeader, read_wav, read_wav_bytes, read_wav_from, read_wav_header};
 
 /// The model's sample rate in Hz.
@@ -75,9 +89,10 @@ pub fn resample_to_16k(w: &Waveform) -> Result<Vec<f32>> {
     resample(&w.samples, w.sample_rate, SAMPLE_RATE)
 }
 
-/// Decode a WAV file and resample it to 16 kHz mono `[-1, 1]`.
+/// Decode an audio file of any supported format ([`read_audio`]) and resample it to 16 kHz mono
+/// `[-1, 1]`. For memory independent of the file's length, stream it with [`Stream16k`].
 pub fn load_audio_16k(path: &Path, downmix: Downmix) -> Result<Vec<f32>> {
-    let w = read_wav(path, downmix)?;
+    let w = read_audio(path, downmix)?;
     resample_to_16k(&w)
 }
 

@@ -155,7 +155,11 @@ impl Resampler {
 
     /// Output length for `len` input samples: `(len·n + o - 1) div o` with the reduced ratio.
     pub fn output_len(&self, len: usize) -> usize {
-        ((len as u128 * self.n as u128).div_ceil(self.o as u128)) as usize
+        self.output_len_u64(len as u64) as usize
+    }
+
+    fn output_len_u64(&self, len: u64) -> u64 {
+        ((u128::from(len) * u128::from(self.n)).div_ceil(u128::from(self.o))) as u64
     }
 
     /// Total stored kernel coefficients (all phases).
@@ -188,32 +192,172 @@ impl Resampler {
         let out_len = self.output_len(x.len());
         let mut y = Vec::with_capacity(out_len);
         let xlen = x.len() as i64;
-        let (o, n) = (self.o as i64, self.n as usize);
         'blocks: for m in 0.. {
-            for ph in &self.phases {
+            for j in 0..self.phases.len() {
                 if y.len() == out_len {
                     break 'blocks;
                 }
-                let c = &self.coeffs[ph.offset..ph.offset + ph.len];
-                let start = m * o + ph.first - self.width;
-                let acc = if start >= 0 && start + ph.len as i64 <= xlen {
-                    dot(&x[start as usize..start as usize + ph.len], c)
-                } else {
-                    // Edges: zero padding on both sides.
-                    let lo = (-start).clamp(0, ph.len as i64) as usize;
-                    let hi = (xlen - start).clamp(0, ph.len as i64) as usize;
-                    if lo < hi {
-                        let s = (start + lo as i64) as usize;
-                        dot(&x[s..s + (hi - lo)], &c[lo..hi])
-                    } else {
-                        0.0
-                    }
-                };
-                y.push(acc);
+                y.push(self.output(m, j, x, 0, xlen));
             }
-            debug_assert_eq!(y.len() % n, 0);
+            debug_assert_eq!(y.len() % self.n as usize, 0);
         }
         y
+    }
+
+    /// Output `m·n + j`, from `x` holding the input samples `origin .. origin + x.len()` of a
+    /// signal `xlen` samples long (zeros outside `0..xlen`). The window of taps that fall inside
+    /// `0..xlen` must lie inside what `x` holds. The one place an output is computed, so that
+    /// [`process`](Self::process) and [`StreamingResampler`] agree bit for bit.
+    fn output(&self, m: i64, j: usize, x: &[f32], origin: i64, xlen: i64) -> f32 {
+        let ph = &self.phases[j];
+        let c = &self.coeffs[ph.offset..ph.offset + ph.len];
+        let start = m * self.o as i64 + ph.first - self.width;
+        if start >= 0 && start + ph.len as i64 <= xlen {
+            let s = (start - origin) as usize;
+            dot(&x[s..s + ph.len], c)
+        } else {
+            // Edges: zero padding on both sides.
+            let lo = (-start).clamp(0, ph.len as i64) as usize;
+            let hi = (xlen - start).clamp(0, ph.len as i64) as usize;
+            if lo < hi {
+                let s = (start + lo as i64 - origin) as usize;
+                dot(&x[s..s + (hi - lo)], &c[lo..hi])
+            } else {
+                0.0
+            }
+        }
+    }
+
+    /// A [`StreamingResampler`] over this kernel.
+    pub fn into_streaming(self) -> StreamingResampler {
+        StreamingResampler::from_resampler(self)
+    }
+}
+
+/// [`Resampler`] fed in chunks: the concatenation of everything [`push`](Self::push) and
+/// [`finish`](Self::finish) append is bit-identical to [`Resampler::process`] (and so to
+/// [`resample`]) on the whole signal, however it is chunked (chunks of one sample and empty
+/// chunks included).
+///
+/// Memory: the input history it keeps is bounded by the kernel (`2·width + o` samples of the
+/// reduced ratio o:n, 149 for 44.1 kHz → 16 kHz) plus the current chunk and a compaction slack
+/// of [`STREAM_SLACK`] samples, independent of the signal's length. An output is emitted as soon
+/// as every input sample its window covers has arrived; `finish` emits the tail (whose windows
+/// reach past the end, into the zero padding) and resets the stream for the next signal.
+#[derive(Clone, Debug)]
+pub struct StreamingResampler {
+    r: Resampler,
+    /// Input samples `buf_start .. buf_start + buf.len()`.
+    buf: Vec<f32>,
+    buf_start: u64,
+    /// Input samples pushed so far.
+    total_in: u64,
+    /// Index of the next output sample.
+    next_out: u64,
+    /// min over phases of `first - width`: an output of block m reads no input before
+    /// `m·o + min_first`.
+    min_first: i64,
+}
+
+/// Dead input samples a [`StreamingResampler`] lets accumulate at the front of its buffer
+/// before it moves the live ones down (so that pushing one sample at a time stays O(1)).
+pub const STREAM_SLACK: usize = 4096;
+
+impl StreamingResampler {
+    /// A streaming resampler from `from` Hz to `to` Hz (errors as [`Resampler::new`]'s).
+    pub fn new(from: u32, to: u32) -> Result<Self> {
+        Ok(Self::from_resampler(Resampler::new(from, to)?))
+    }
+
+    fn from_resampler(r: Resampler) -> Self {
+        let min_first = r.phases.iter().map(|p| p.first - r.width).min().unwrap_or(0);
+        Self {
+            r,
+            buf: Vec::new(),
+            buf_start: 0,
+            total_in: 0,
+            next_out: 0,
+            min_first,
+        }
+    }
+
+    /// The kernel this stream applies.
+    pub fn resampler(&self) -> &Resampler {
+        &self.r
+    }
+
+    /// Input samples pushed since the start (or the last [`finish`](Self::finish)).
+    pub fn input_len(&self) -> u64 {
+        self.total_in
+    }
+
+    /// Output samples appended since the start (or the last `finish`).
+    pub fn output_len(&self) -> u64 {
+        self.next_out
+    }
+
+    /// Input samples currently held (history plus not yet consumed input): the memory bound.
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
+    /// Feed the next `input` samples; appends to `out` every output whose window is now
+    /// complete.
+    pub fn push(&mut self, input: &[f32], out: &mut Vec<f32>) {
+        if self.r.o == self.r.n {
+            out.extend_from_slice(input);
+            self.total_in += input.len() as u64;
+            self.next_out = self.total_in;
+            return;
+        }
+        self.buf.extend_from_slice(input);
+        self.total_in += input.len() as u64;
+        let (o, n) = (self.r.o as i64, self.r.n);
+        // Outputs that exist for the input so far (the final length can only be larger).
+        let known = self.r.output_len_u64(self.total_in);
+        let total = self.total_in as i64;
+        while self.next_out < known {
+            let (m, j) = ((self.next_out / n) as i64, (self.next_out % n) as usize);
+            let ph = &self.r.phases[j];
+            if m * o + ph.first - self.r.width + ph.len as i64 > total {
+                break;
+            }
+            // The window is complete, so no tap reaches past `total`: the result is the one
+            // `process` computes with the final length.
+            out.push(self.r.output(m, j, &self.buf, self.buf_start as i64, total));
+            self.next_out += 1;
+        }
+        self.compact();
+    }
+
+    /// Drop the input no future output reads (once the dead prefix exceeds [`STREAM_SLACK`]).
+    fn compact(&mut self) {
+        let m = (self.next_out / self.r.n) as i64;
+        let keep_from = (m * self.r.o as i64 + self.min_first).max(0) as u64;
+        let dead = keep_from.saturating_sub(self.buf_start).min(self.buf.len() as u64) as usize;
+        if dead > STREAM_SLACK || (dead > 0 && dead == self.buf.len()) {
+            self.buf.drain(..dead);
+            self.buf_start += dead as u64;
+        }
+    }
+
+    /// End of the signal: appends the remaining outputs (`Resampler::output_len(input_len)` in
+    /// all) and resets the stream, ready for another signal.
+    pub fn finish(&mut self, out: &mut Vec<f32>) {
+        if self.r.o != self.r.n {
+            let total = self.total_in as i64;
+            let out_len = self.r.output_len_u64(self.total_in);
+            let n = self.r.n;
+            while self.next_out < out_len {
+                let (m, j) = ((self.next_out / n) as i64, (self.next_out % n) as usize);
+                out.push(self.r.output(m, j, &self.buf, self.buf_start as i64, total));
+                self.next_out += 1;
+            }
+        }
+        self.buf.clear();
+        self.buf_start = 0;
+        self.total_in = 0;
+        self.next_out = 0;
     }
 }
 
@@ -333,6 +477,91 @@ mod tests {
         let e = Resampler::new(3_999_999, 16000).unwrap_err().to_string();
         assert!(e.contains("coefficients"), "{e}");
         assert!(Resampler::new(0, 16000).is_err());
+    }
+
+    /// SplitMix64: chunk sizes and signals from a fixed seed.
+    fn splitmix(state: &mut u64) -> u64 {
+        *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = *state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// `a == b` bit for bit, or a message naming the first differing index.
+    fn first_difference(a: &[f32], b: &[f32]) -> Option<String> {
+        if let Some(i) = a.iter().zip(b).position(|(x, y)| x.to_bits() != y.to_bits()) {
+            return Some(format!("first difference at output {i}: {} vs {}", a[i], b[i]));
+        }
+        (a.len() != b.len()).then(|| format!("lengths differ: {} vs {}", a.len(), b.len()))
+    }
+
+    #[test]
+    fn streaming_is_bit_identical_for_any_chunking() {
+        let mut state = 0x5eed_0fc4_u64;
+        for from in [44100u32, 48000, 22050, 8000, 96000, 11025, 16000] {
+            let mut st = StreamingResampler::new(from, 16000).unwrap();
+            let mut peak = 0usize;
+            for len in [0usize, 1, 2, 7, 150, 441, 1000, 4801, 12_345] {
+                // White noise with the odd exact zero and full-scale value.
+                let x: Vec<f32> = (0..len)
+                    .map(|_| match splitmix(&mut state) % 64 {
+                        0 => 0.0,
+                        1 => -1.0,
+                        r => (r as f32 / 32.0 - 1.0) * 0.9,
+                    })
+                    .collect();
+                let whole = resample(&x, from, 16000).unwrap();
+                // Chunkings: all-at-once, one sample at a time, and random sizes 0..=max with
+                // empty chunks mixed in.
+                for chunking in 0..5 {
+                    let mut out = Vec::new();
+                    let mut i = 0;
+                    while i < len {
+                        let c = match chunking {
+                            0 => len,
+                            1 => 1,
+                            2 => (splitmix(&mut state) % 4) as usize,
+                            3 => (splitmix(&mut state) % 200) as usize,
+                            _ => (splitmix(&mut state) % 9000) as usize,
+                        }
+                        .min(len - i);
+                        st.push(&x[i..i + c], &mut out);
+                        peak = peak.max(st.buffered());
+                        i += c;
+                        if splitmix(&mut state).is_multiple_of(8) {
+                            st.push(&[], &mut out);
+                        }
+                    }
+                    st.finish(&mut out);
+                    if let Some(d) = first_difference(&out, &whole) {
+                        panic!("{from} Hz, {len} samples, chunking {chunking}: {d}");
+                    }
+                    assert_eq!(st.input_len(), 0, "finish resets");
+                }
+            }
+            // History bound: the kernel span plus the largest chunk (8999) plus the slack.
+            let r = Resampler::new(from, 16000).unwrap();
+            let bound = 2 * r.width() + from as usize / gcd(from.into(), 16000) as usize + 9000 + STREAM_SLACK;
+            assert!(peak <= bound, "{from} Hz: buffered {peak} > {bound}");
+        }
+    }
+
+    #[test]
+    fn streaming_memory_stays_bounded() {
+        // 10 s of 44.1 kHz in 64-sample chunks: the buffer never holds more than the kernel
+        // span + the chunk + the slack.
+        let mut st = StreamingResampler::new(44100, 16000).unwrap();
+        let chunk = signal(64);
+        let mut out = Vec::new();
+        let mut peak = 0;
+        for _ in 0..(441_000 / 64) {
+            st.push(&chunk, &mut out);
+            peak = peak.max(st.buffered());
+            out.clear();
+        }
+        let bound = 2 * st.resampler().width() + 441 + 64 + STREAM_SLACK;
+        assert!(peak <= bound, "buffered {peak} > {bound}");
     }
 
     #[test]

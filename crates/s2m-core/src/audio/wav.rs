@@ -10,6 +10,9 @@
 //! unsupported encodings (A-law, µ-law, ADPCM, 64-bit float, integer PCM wider than 32 bits),
 //! sample rate 0, no samples, NaN/infinite float samples, and headers claiming more than
 //! [`MAX_WAV_SAMPLES`] samples (checked before any sample is decoded).
+//!
+//! Decoding streams through hound's sample iterator (`WavStream`, one frame at a time), which
+//! [`read_wav_from`] drains and [`AudioReader`](super::AudioReader) reads on demand.
 
 use std::io::Read;
 use std::path::Path;
@@ -25,7 +28,9 @@ const MAX_RESERVE: usize = 1 << 22;
 
 /// Most samples (all channels together) a WAV file may hold: 2^28, 1 GiB as f32 (about 4.7 h of
 /// 16 kHz mono, 46 min of 48 kHz stereo). Longer files are refused from the header alone,
-/// before anything is decoded.
+/// before anything is decoded. [`read_audio`](super::read_audio) applies the same limit to every
+/// format (from the header where it states a length, else while decoding); the streams
+/// ([`AudioReader`](super::AudioReader), [`Stream16k`](super::Stream16k)) have none.
 pub const MAX_WAV_SAMPLES: usize = 1 << 28;
 
 /// What a WAV header says, read without decoding any sample ([`read_wav_header`]).
@@ -80,96 +85,177 @@ pub fn read_wav_bytes(bytes: &[u8], downmix: Downmix) -> Result<Waveform> {
 
 /// Decode a WAV stream; `name` is used in error messages.
 pub fn read_wav_from<R: Read>(reader: R, name: &Path, downmix: Downmix) -> Result<Waveform> {
-    let err = |msg: String| Error::Audio {
-        path: name.to_owned(),
-        msg,
-    };
-    let mut reader = WavReader::new(reader).map_err(|e| err(header_error(&e)))?;
-    let spec = reader.spec();
-    if spec.sample_rate == 0 {
-        return Err(err("sample rate is 0 Hz in the fmt chunk".into()));
-    }
-    let channels = usize::from(spec.channels);
-    let bits = spec.bits_per_sample;
-    let claimed = reader.len() as usize;
-    if claimed > MAX_WAV_SAMPLES {
-        return Err(err(format!(
-            "too long: header says {claimed} samples ({:.1} s of {channels}-channel audio at {} Hz); at most {MAX_WAV_SAMPLES} samples are read",
-            claimed as f64 / channels.max(1) as f64 / f64::from(spec.sample_rate),
-            spec.sample_rate
-        )));
-    }
-    let samples = match spec.sample_format {
-        SampleFormat::Float => {
-            if bits != 32 {
-                return Err(err(format!(
-                    "unsupported encoding: {bits}-bit float (only 32-bit float and 8/16/24/32-bit integer PCM)"
-                )));
-            }
-            let mut out = Vec::with_capacity(claimed.min(MAX_RESERVE));
-            for (i, s) in reader.samples::<f32>().enumerate() {
-                let v = s.map_err(|e| err(data_error(&e, claimed, i)))?;
-                if !v.is_finite() {
-                    return Err(Error::AudioContent(format!(
-                        "{}: sample {i} (channel {}) is {v}; audio must be finite",
-                        name.display(),
-                        i % channels
-                    )));
-                }
-                out.push(v);
-            }
-            out
-        }
-        SampleFormat::Int => {
-            if !(8..=32).contains(&bits) {
-                return Err(err(format!(
-                    "unsupported encoding: {bits}-bit integer PCM (only 8/16/24/32-bit integer and 32-bit float)"
-                )));
-            }
-            // hound returns 8-bit (unsigned) samples already re-centred: u - 128.
-            let scale = 1.0 / f64::from(1u32 << (bits - 1));
-            let mut out = Vec::with_capacity(claimed.min(MAX_RESERVE));
-            for (i, s) in reader.samples::<i32>().enumerate() {
-                let v = s.map_err(|e| err(data_error(&e, claimed, i)))?;
-                out.push((f64::from(v) * scale) as f32);
-            }
-            out
-        }
-    };
-    if samples.len() != claimed {
-        // hound stops at the header's count; fewer means the reader ended early.
-        return Err(err(format!(
-            "truncated: header says {claimed} samples, file holds {}",
-            samples.len()
-        )));
-    }
-    if samples.is_empty() {
-        return Err(Error::AudioContent(format!(
-            "{}: WAV file has no samples (data chunk is empty)",
-            name.display()
-        )));
-    }
-    let samples = to_mono(samples, channels, downmix);
+    let mut stream = WavStream::new(reader, name, Some(MAX_WAV_SAMPLES), downmix)?;
+    let mut samples = Vec::with_capacity((stream.frames() as usize).min(MAX_RESERVE));
+    stream.read(&mut samples, usize::MAX)?;
     Ok(Waveform {
         samples,
-        sample_rate: spec.sample_rate,
+        sample_rate: stream.sample_rate(),
     })
 }
 
-/// Interleaved `[frames, channels]` to mono.
-fn to_mono(interleaved: Vec<f32>, channels: usize, downmix: Downmix) -> Vec<f32> {
-    if channels <= 1 {
-        return interleaved;
+/// hound's sample iterator, by sample type.
+enum Samples<R: Read> {
+    /// Integer PCM and the scale `1 / 2^(bits-1)`.
+    Int(hound::WavIntoSamples<R, i32>, f64),
+    Float(hound::WavIntoSamples<R, f32>),
+}
+
+/// A WAV file decoded frame by frame through hound's sample iterator: memory is one frame,
+/// whatever the file's length. The values are those [`read_wav`] returns (it is built on this).
+pub(crate) struct WavStream<R: Read> {
+    samples: Samples<R>,
+    name: std::path::PathBuf,
+    sample_rate: u32,
+    channels: usize,
+    downmix: Downmix,
+    /// Samples (all channels) the header claims and how many were read.
+    claimed: usize,
+    read: usize,
+    /// One interleaved frame.
+    frame: Vec<f32>,
+}
+
+impl<R: Read> std::fmt::Debug for WavStream<R> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WavStream")
+            .field("name", &self.name)
+            .field("sample_rate", &self.sample_rate)
+            .field("channels", &self.channels)
+            .field("claimed", &self.claimed)
+            .field("read", &self.read)
+            .finish_non_exhaustive()
     }
-    let frames = interleaved.chunks_exact(channels);
-    match downmix {
-        Downmix::Channel0 => frames.map(|f| f[0]).collect(),
-        Downmix::Average => {
-            let inv = 1.0 / channels as f64;
-            frames
-                .map(|f| (f.iter().map(|&v| f64::from(v)).sum::<f64>() * inv) as f32)
-                .collect()
+}
+
+impl<R: Read> WavStream<R> {
+    /// Parse the header (checks in this order: RIFF/WAVE structure, sample rate, `limit` on the
+    /// claimed samples of all channels, encoding, emptiness). Nothing is decoded yet.
+    pub(crate) fn new(reader: R, name: &Path, limit: Option<usize>, downmix: Downmix) -> Result<Self> {
+        let err = |msg: String| Error::Audio {
+            path: name.to_owned(),
+            msg,
+        };
+        let reader = WavReader::new(reader).map_err(|e| err(header_error(&e)))?;
+        let spec = reader.spec();
+        if spec.sample_rate == 0 {
+            return Err(err("sample rate is 0 Hz in the fmt chunk".into()));
         }
+        let channels = usize::from(spec.channels);
+        let bits = spec.bits_per_sample;
+        let claimed = reader.len() as usize;
+        if let Some(limit) = limit
+            && claimed > limit
+        {
+            return Err(err(format!(
+                "too long: header says {claimed} samples ({:.1} s of {channels}-channel audio at {} Hz); at most {limit} samples are read",
+                claimed as f64 / channels.max(1) as f64 / f64::from(spec.sample_rate),
+                spec.sample_rate
+            )));
+        }
+        let samples = match spec.sample_format {
+            SampleFormat::Float => {
+                if bits != 32 {
+                    return Err(err(format!(
+                        "unsupported encoding: {bits}-bit float (only 32-bit float and 8/16/24/32-bit integer PCM)"
+                    )));
+                }
+                Samples::Float(reader.into_samples())
+            }
+            SampleFormat::Int => {
+                if !(8..=32).contains(&bits) {
+                    return Err(err(format!(
+                        "unsupported encoding: {bits}-bit integer PCM (only 8/16/24/32-bit integer and 32-bit float)"
+                    )));
+                }
+                // hound returns 8-bit (unsigned) samples already re-centred: u - 128.
+                Samples::Int(reader.into_samples(), 1.0 / f64::from(1u32 << (bits - 1)))
+            }
+        };
+        if claimed == 0 {
+            return Err(Error::AudioContent(format!(
+                "{}: WAV file has no samples (data chunk is empty)",
+                name.display()
+            )));
+        }
+        Ok(Self {
+            samples,
+            name: name.to_owned(),
+            sample_rate: spec.sample_rate,
+            channels: channels.max(1),
+            downmix,
+            claimed,
+            read: 0,
+            frame: Vec::with_capacity(channels),
+        })
+    }
+
+    pub(crate) fn sample_rate(&self) -> u32 {
+        self.sample_rate
+    }
+
+    pub(crate) fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// Frames (samples per channel) the header claims.
+    pub(crate) fn frames(&self) -> u64 {
+        (self.claimed / self.channels) as u64
+    }
+
+    /// Append up to `max` mono samples to `out`; fewer only at the end (0 = end). A file that
+    /// ends before the header's count is an error when the shortfall is reached.
+    pub(crate) fn read(&mut self, out: &mut Vec<f32>, max: usize) -> Result<usize> {
+        let err = |msg: String| Error::Audio {
+            path: self.name.clone(),
+            msg,
+        };
+        let mut n = 0;
+        while n < max && self.read < self.claimed {
+            self.frame.clear();
+            for _ in 0..self.channels {
+                let i = self.read;
+                let v = match &mut self.samples {
+                    Samples::Int(it, scale) => it.next().map(|s| s.map(|v| (f64::from(v) * *scale) as f32)),
+                    Samples::Float(it) => it.next(),
+                };
+                let v = match v {
+                    Some(Ok(v)) => v,
+                    Some(Err(e)) => return Err(err(data_error(&e, self.claimed, i))),
+                    // hound stops at the header's count; fewer means the reader ended early.
+                    None => {
+                        return Err(err(format!(
+                            "truncated: header says {} samples, file holds {i}",
+                            self.claimed
+                        )));
+                    }
+                };
+                if !v.is_finite() {
+                    return Err(Error::AudioContent(format!(
+                        "{}: sample {i} (channel {}) is {v}; audio must be finite",
+                        self.name.display(),
+                        i % self.channels
+                    )));
+                }
+                self.frame.push(v);
+                self.read += 1;
+            }
+            out.push(mix(&self.frame, self.downmix));
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// One interleaved frame to a mono sample (a mono frame is returned as it is).
+pub(crate) fn mix(frame: &[f32], downmix: Downmix) -> f32 {
+    match (frame, downmix) {
+        ([v], _) | ([v, ..], Downmix::Channel0) => *v,
+        (_, Downmix::Average) => {
+            let inv = 1.0 / frame.len() as f64;
+            (frame.iter().map(|&v| f64::from(v)).sum::<f64>() * inv) as f32
+        }
+        ([], Downmix::Channel0) => 0.0,
     }
 }
 

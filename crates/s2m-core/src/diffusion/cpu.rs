@@ -69,6 +69,12 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
 
         for j in (0..steps).rev() {
             let t = req.schedule.timesteps[j];
+            if let Some(ip) = &req.inpaint {
+                let pinned = ip.frames() * dim;
+                for (b, xb) in x.chunks_exact_mut(per).enumerate() {
+                    ip.apply(req.schedule, j, b, &mut xb[..pinned]);
+                }
+            }
             for (r, mut row) in x_in.axis_iter_mut(Axis(0)).enumerate() {
                 let b = r % batch;
                 for (o, &v) in row.iter_mut().zip(&x[b * per..(b + 1) * per]) {
@@ -117,6 +123,7 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                 )));
             }
             std::mem::swap(&mut x, &mut next);
+            super::notify(req.observer, steps - j, steps)?;
         }
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite(format!(
@@ -238,6 +245,8 @@ mod tests {
             kind,
             guidance,
             noise: &noise,
+            inpaint: None,
+            observer: None,
         };
         let out = CpuSampler::new(&toy).sample(&req).unwrap();
         (out, toy, prosody)
@@ -296,6 +305,8 @@ mod tests {
             kind: SamplerKind::Ddim { eta: 0.5 },
             guidance: 2.5,
             noise: &noise,
+            inpaint: None,
+            observer: None,
         };
         let single = CpuSampler::new(&toy1).sample(&req).unwrap();
         assert_eq!(single.index_axis(Axis(0), 0), out.index_axis(Axis(0), 1));
@@ -342,6 +353,8 @@ mod tests {
                 kind,
                 guidance: 2.5,
                 noise,
+                inpaint: None,
+                observer: None,
             };
             CpuSampler::new(&toy).sample(&req)
         };

@@ -174,6 +174,72 @@ pub struct SampleRequest<'a> {
     pub guidance: f32,
     /// x_T and per-step noise.
     pub noise: &'a Noise,
+    /// Frames pinned by inpainting (windowed generation's seams); `None` for free sampling.
+    pub inpaint: Option<Inpaint<'a>>,
+    /// Told after every step; it can cancel the loop.
+    pub observer: Option<&'a dyn StepObserver>,
+}
+
+/// Inpainting of the first P frames (MDM's in-betweening, done on x_t): before every denoiser
+/// call of spaced step j, `x[b, ..P] = sqrt(ᾱ_j)·known[b] + sqrt(1 - ᾱ_j)·eps[b]` (ᾱ of the
+/// respaced schedule, computed in f64 and rounded once), so the model sees the known frames at
+/// the noise level of the rest and continues them. `eps` is drawn once per call (a fixed
+/// forward-noise path, consistent with DDIM's deterministic trajectory); the caller decides what
+/// the output keeps on those frames.
+#[derive(Clone, Copy, Debug)]
+pub struct Inpaint<'a> {
+    /// Normalised x0 of the pinned frames, `[B, P, 129]`, P ≤ frames.
+    pub known: ndarray::ArrayView3<'a, f32>,
+    /// Their forward noise, `[B, P, 129]`.
+    pub eps: ndarray::ArrayView3<'a, f32>,
+}
+
+impl Inpaint<'_> {
+    /// P, the number of pinned frames.
+    pub fn frames(&self) -> usize {
+        self.known.shape()[1]
+    }
+
+    /// Write the pinned frames of sample b at spaced step j of `schedule` into `x` (sample b's
+    /// `[frames·dim]` values, frame-major).
+    pub fn apply(&self, schedule: &SpacedSchedule, j: usize, b: usize, x: &mut [f32]) {
+        let ab = schedule.arrays.alphas_cumprod[j];
+        let (ca, cb) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
+        let known = self.known.index_axis(Axis(0), b);
+        let eps = self.eps.index_axis(Axis(0), b);
+        for ((o, &k), &e) in x.iter_mut().zip(known.iter()).zip(eps.iter()) {
+            *o = ca * k + cb * e;
+        }
+    }
+}
+
+/// Told by a sampler after each of its steps: `done` of `total` steps finished. Returning
+/// `ControlFlow::Break(())` cancels the call, which then fails with [`Error::Cancelled`].
+/// `Sync` so one observer can watch a sampler on another thread.
+pub trait StepObserver: Sync {
+    /// After step `done` (1-based) of `total`.
+    fn step(&self, done: usize, total: usize) -> std::ops::ControlFlow<()>;
+}
+
+impl<F: Fn(usize, usize) -> std::ops::ControlFlow<()> + Sync> StepObserver for F {
+    fn step(&self, done: usize, total: usize) -> std::ops::ControlFlow<()> {
+        self(done, total)
+    }
+}
+
+impl std::fmt::Debug for dyn StepObserver + '_ {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StepObserver")
+    }
+}
+
+/// Tell `observer` (if any) that step `done` of `total` finished; `Err(Cancelled)` when it
+/// asks to stop.
+pub fn notify(observer: Option<&dyn StepObserver>, done: usize, total: usize) -> Result<()> {
+    match observer.map(|o| o.step(done, total)) {
+        Some(std::ops::ControlFlow::Break(())) => Err(Error::Cancelled(format!("after step {done} of {total}"))),
+        _ => Ok(()),
+    }
 }
 
 impl SampleRequest<'_> {
@@ -216,6 +282,21 @@ impl SampleRequest<'_> {
         }
         if !self.prosody.iter().all(|v| v.is_finite()) {
             return Err(Error::NonFinite("prosody embedding".into()));
+        }
+        if let Some(ip) = &self.inpaint {
+            let want = [self.batch(), ip.frames(), dim];
+            if ip.known.shape() != want || ip.eps.shape() != want || ip.frames() > self.frames {
+                return bad(format!(
+                    "inpainting shapes known {:?} / eps {:?}, expected [{}, P ≤ {}, {dim}] both",
+                    ip.known.shape(),
+                    ip.eps.shape(),
+                    self.batch(),
+                    self.frames
+                ));
+            }
+            if !ip.known.iter().chain(ip.eps.iter()).all(|v| v.is_finite()) {
+                return Err(Error::NonFinite("inpainted frames".into()));
+            }
         }
         self.noise.validate(self.batch(), self.schedule.len(), self.frames, dim)
     }
@@ -299,6 +380,8 @@ mod tests {
             kind: SamplerKind::Ddim { eta: 0.0 },
             guidance: 2.5,
             noise: &noise,
+            inpaint: None,
+            observer: None,
         };
         ok.validate(129, 4).unwrap();
         assert!(ok.validate(129, 5).is_err());

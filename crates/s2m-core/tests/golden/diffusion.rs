@@ -160,6 +160,8 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
         kind,
         guidance: cfg.diffusion.guidance_scale,
         noise: &noise,
+        inpaint: None,
+        observer: None,
     };
     let x0 = CpuSampler::new(&mdm)
         .sample(&req)

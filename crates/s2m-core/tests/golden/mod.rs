@@ -1,6 +1,7 @@
 //! Golden test modules, one per component.
 
 mod audio;
+mod decode;
 mod diffusion;
 mod ecapa;
 mod mdm;

@@ -13,6 +13,11 @@ export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of 
   `tokens // length` windows, so the model sees every length it will be asked to generate.
 - `--mirror` adds left/right-mirrored copies of every training window (axis-angle (x, y, z)
   -> (x, -y, -z) with left and right joints swapped), doubling the data.
+- `--speed 0.8,1.25` adds speed-perturbed copies: for factor r, a window of round(L r) frames
+  is retimed to L frames (motion linearly interpolated, audio resampled from 16000 r Hz to
+  16 kHz, so speech gets faster and higher together with the gestures, as in a video played at
+  r times its speed). One prosody vector per window only carries style; this gives the
+  denoiser examples where faster, higher speech goes with faster motion.
 - DDP: `torchrun --nproc-per-node N -m s2m_export train ...`; gloo on CPU, NCCL on CUDA;
   each rank draws its own batches (seed + rank); rank 0 logs, checkpoints and exports.
 """
@@ -32,6 +37,7 @@ import torch.distributed as dist
 from torch import nn
 
 from .. import audio as audio_io
+from ..audio import SAMPLE_RATE
 from ..config import DenoiserConfig, ModelConfig, preset
 from ..data.clip import Clip
 from ..data import windows as win
@@ -74,6 +80,7 @@ class TrainConfig:
     cond_drop_prob: float = 0.1
     ema: float = 0.999
     mirror: bool = False
+    speed: str = ""  # speed perturbation factors, e.g. "0.8,1.25" ("" or "1": none)
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -88,7 +95,7 @@ PRESETS = {
     "cpu-demo": dict(model_preset="demo", latent_dim=128, num_layers=4, ff_size=256,
                      num_heads=4, dropout=0.05, lengths="45,90,150,240,300", tokens=2880,
                      steps=6000, lr=1e-3, warmup=200, lambda_vel=0.5, ema=0.998, mirror=True,
-                     checkpoint_every=500),
+                     speed="0.8,0.9,1.12,1.25", checkpoint_every=500),
     # A few seconds: CI's end-to-end check.
     "toy": dict(model_preset="tiny", lengths="16,32", stride=8, tokens=128, steps=4, lr=1e-3,
                 warmup=0, ema=0.9, checkpoint_every=2, log_every=1),
@@ -126,26 +133,61 @@ def embed(encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
     return encoder(((fb - g_mean) / g_std).unsqueeze(0))[0]
 
 
+def speed_factors(spec: str) -> list[float]:
+    """Parse `--speed`: 1.0 (the data as recorded) first, then each factor once."""
+    out = [1.0]
+    for part in filter(None, (x.strip() for x in spec.split(","))):
+        r = float(part)
+        if not 0.5 <= r <= 2.0:
+            raise ValueError(f"--speed factor {r} outside [0.5, 2]")
+        if round(r * 1000) not in [round(x * 1000) for x in out]:
+            out.append(r)
+    return out
+
+
+def retime(motion: np.ndarray, length: int) -> np.ndarray:
+    """Linearly resample [S, 129] motion to `length` frames (same first and last frame)."""
+    src = np.linspace(0.0, motion.shape[0] - 1, length)
+    i0 = np.floor(src).astype(np.int64)
+    i1 = np.minimum(i0 + 1, motion.shape[0] - 1)
+    w = (src - i0)[:, None]
+    return ((1 - w) * motion[i0] + w * motion[i1]).astype(np.float32)
+
+
+def perturbed_audio(a16: np.ndarray, r: float) -> np.ndarray:
+    """Play 16 kHz audio r times faster: treat it as sampled at 16000 r Hz, resample."""
+    if r == 1.0:
+        return a16
+    src_rate = int(round(SAMPLE_RATE * r))
+    wav = torch.from_numpy(np.ascontiguousarray(a16, dtype=np.float32))
+    return audio_io.resample(wav, src_rate, SAMPLE_RATE).numpy()
+
+
 def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
             tc: TrainConfig, log=print) -> Prepared:
     mean, std = win.stats(train)
     lengths = [int(x) for x in tc.lengths.split(",")]
+    factors = speed_factors(tc.speed)
     buckets = {}
     total = 0
     t0 = time.time()
     for length in lengths:
-        ws = win.windows(train, length, tc.stride)
-        if not ws:  # every clip is shorter than this length
-            continue
         xs, es = [], []
-        for w in ws:
-            c = train[w.clip]
-            m = c.motion[w.start:w.start + length]
-            e = embed(encoder, g_mean, g_std, c.audio_span(w.start, length))
-            variants = [m, mirror(m)] if tc.mirror else [m]
-            for v in variants:
-                xs.append((v - mean) / std)
-                es.append(e)
+        for r in factors:
+            src_len = int(round(length * r))
+            for w in win.windows(train, src_len, tc.stride):
+                c = train[w.clip]
+                m = c.motion[w.start:w.start + src_len]
+                a = c.audio_span(w.start, src_len)
+                if r != 1.0:
+                    m, a = retime(m, length), perturbed_audio(a, r)
+                e = embed(encoder, g_mean, g_std, a)
+                variants = [m, mirror(m)] if tc.mirror else [m]
+                for v in variants:
+                    xs.append((v - mean) / std)
+                    es.append(e)
+        if not xs:  # every clip is shorter than this length
+            continue
         buckets[length] = (torch.from_numpy(np.stack(xs)).float(), torch.stack(es).float())
         total += len(xs)
         log(f"  bucket {length:4d} frames: {len(xs)} windows ({time.time() - t0:.0f} s)")

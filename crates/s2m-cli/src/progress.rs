@@ -1,0 +1,53 @@
+//! The progress bar of `generate` and `batch`: windows × steps and time left, on stderr, off
+//! with `--quiet` or when stderr is not a terminal.
+
+use std::io::IsTerminal;
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::sync::Arc;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use s2m::core::windowed::{Progress, ProgressObserver};
+
+/// A bar, or nothing when it is off.
+pub struct Bar {
+    bar: Option<ProgressBar>,
+}
+
+impl Bar {
+    pub fn new(quiet: bool, input: &Path) -> Self {
+        if quiet || !std::io::stderr().is_terminal() {
+            return Self { bar: None };
+        }
+        let bar = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
+        let style = ProgressStyle::with_template("{prefix} {msg} [{bar:30}] {percent:>3}% eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> ");
+        bar.set_style(style);
+        bar.set_prefix(
+            input
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        );
+        Self { bar: Some(bar) }
+    }
+
+    /// The observer that moves the bar (None when off).
+    pub fn observer(&self) -> Option<Arc<dyn ProgressObserver>> {
+        let bar = self.bar.clone()?;
+        Some(Arc::new(move |p: &Progress| {
+            let windows = p.windows.unwrap_or(p.window + 1).max(p.window + 1);
+            bar.set_length((windows * p.steps) as u64);
+            bar.set_position((p.window * p.steps + p.step) as u64);
+            bar.set_message(format!("window {}/{windows} step {}/{}", p.window + 1, p.step, p.steps));
+            ControlFlow::Continue(())
+        }))
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}

@@ -1,0 +1,324 @@
+//! `s2m generate` with every input and output format, long audio, several samples, and
+//! `s2m batch` with a bad input in the list. Real files, the fixture model, the real binary.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use ndarray::{Array2, Array3};
+use ndarray_npy::ReadNpyExt;
+use s2m::core::testing::fixtures_dir;
+
+fn s2m(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_s2m"))
+        .args(args)
+        .env_remove("NODEVICE_SELECT")
+        .output()
+        .expect("spawn s2m")
+}
+
+fn model() -> String {
+    fixtures_dir().join("model_tiny.safetensors").display().to_string()
+}
+
+fn audio_fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../s2m-core/tests/fixtures/audio")
+        .join(name)
+}
+
+fn hello() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/hello.wav")
+}
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstderr: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+fn read_npy2(path: &Path) -> Array2<f32> {
+    Array2::<f32>::read_npy(std::fs::File::open(path).expect("open npy")).expect("read npy")
+}
+
+/// Sine-sweep speech stand-in, written as 16-bit mono WAV.
+fn write_wav(path: &Path, secs: f32, rate: u32) {
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: rate,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut w = hound::WavWriter::create(path, spec).expect("create wav");
+    for i in 0..(secs * rate as f32) as usize {
+        let t = i as f32 / rate as f32;
+        let v =
+            0.3 * (std::f32::consts::TAU * (140.0 + 60.0 * (3.0 * t).sin()) * t).sin() * (0.5 + 0.5 * (7.0 * t).sin());
+        w.write_sample((v * 32767.0) as i16).expect("sample");
+    }
+    w.finalize().expect("finalize");
+}
+
+#[test]
+fn every_input_format_generates_the_frames_its_duration_gives() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = model();
+    for name in [
+        "flac16_44k1_stereo.flac",
+        "flac24_48k_mono.flac",
+        "mp3_44k1_mono.mp3",
+        "mp3_44k1_stereo.mp3",
+        "vorbis_22k05_mono.ogg",
+        "vorbis_48k_stereo.ogg",
+        "wav_mulaw_16k.wav",
+        "ref_16k.wav",
+    ] {
+        let input = audio_fixture(name);
+        let out = dir.path().join(format!("{name}.npy"));
+        ok(&s2m(&[
+            "generate",
+            p(&input),
+            "--model",
+            &m,
+            "--steps",
+            "2",
+            "-o",
+            p(&out),
+        ]));
+        let motion = read_npy2(&out);
+        let secs = s2m::core::audio::read_audio(&input, Default::default())
+            .expect("decode")
+            .duration_s();
+        let want = (secs * 30.0).floor() as usize;
+        // MP3 decoders pad by up to one frame of 1152 samples: ±2 motion frames.
+        let slack = if name.ends_with(".mp3") { 2 } else { 0 };
+        assert!(
+            motion.nrows().abs_diff(want) <= slack && motion.ncols() == 129,
+            "{name}: {:?} frames, want {want} ± {slack}",
+            motion.dim()
+        );
+        assert!(motion.iter().all(|v| v.is_finite()), "{name}");
+    }
+}
+
+#[test]
+fn non_audio_bytes_fail_naming_the_file_and_leave_an_existing_output_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("notes.mp3");
+    std::fs::write(&bad, b"these are my meeting notes, not audio at all").unwrap();
+    let out = dir.path().join("keep.npy");
+    std::fs::write(&out, b"precious").unwrap();
+    let r = s2m(&[
+        "generate",
+        p(&bad),
+        "--model",
+        &model(),
+        "-o",
+        p(&out),
+        "-o",
+        p(&dir.path().join("k.bvh")),
+    ]);
+    assert_eq!(r.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("notes.mp3"), "{err}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"precious");
+    assert!(!dir.path().join("k.bvh").exists());
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(leftovers.len(), 2, "{leftovers:?}");
+}
+
+#[test]
+fn every_output_format_in_one_run_is_written_and_reads_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    ok(&s2m(&[
+        "generate",
+        p(&hello()),
+        "--model",
+        &model(),
+        "--steps",
+        "2",
+        "-o",
+        p(&d("m.npy")),
+        "-o",
+        p(&d("m.npz")),
+        "-o",
+        p(&d("m.bvh")),
+        "-o",
+        p(&d("m.glb")),
+        "-o",
+        p(&d("m.json")),
+        "-o",
+        p(&d("m.html")),
+    ]));
+    let raw = read_npy2(&d("m.npy"));
+    let frames = raw.nrows();
+    assert_eq!(frames, 47);
+    // .npz: a zip whose `poses.npy` is [T, 165] and holds the raw values at the SMPL-X slots.
+    let npz = std::fs::read(d("m.npz")).unwrap();
+    assert_eq!(&npz[..2], b"PK");
+    // .bvh: the hierarchy and one motion line per frame.
+    let bvh = std::fs::read_to_string(d("m.bvh")).unwrap();
+    assert!(bvh.starts_with("HIERARCHY"));
+    assert!(bvh.contains(&format!("Frames: {frames}")), "frame count");
+    let motion_lines = bvh
+        .split("MOTION")
+        .nth(1)
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with(|c: char| c == '-' || c.is_ascii_digit()))
+        .count();
+    assert_eq!(motion_lines, frames);
+    // .glb: glTF 2.0 binary header with the file's own length.
+    let glb = std::fs::read(d("m.glb")).unwrap();
+    assert_eq!(&glb[..4], b"glTF");
+    assert_eq!(u32::from_le_bytes(glb[4..8].try_into().unwrap()), 2);
+    assert_eq!(u32::from_le_bytes(glb[8..12].try_into().unwrap()) as usize, glb.len());
+    // .json: the documented schema.
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(d("m.json")).unwrap()).unwrap();
+    assert_eq!(json["format"], "s2m-motion");
+    assert_eq!(json["fps"], 30);
+    assert_eq!(json["frames"], frames);
+    assert_eq!(json["quaternions"].as_array().unwrap().len(), frames);
+    // .html: self-contained, audio embedded.
+    let html = std::fs::read_to_string(d("m.html")).unwrap();
+    assert!(html.contains("data:audio/wav;base64,"));
+    assert!(!html.contains("https://") && !html.contains("http://"));
+}
+
+#[test]
+fn several_samples_write_one_file_each_and_differ() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("take.json");
+    let npy = dir.path().join("all.npy");
+    ok(&s2m(&[
+        "generate",
+        p(&hello()),
+        "--model",
+        &model(),
+        "--steps",
+        "2",
+        "--num-samples",
+        "3",
+        "-o",
+        p(&out),
+        "-o",
+        p(&npy),
+    ]));
+    let all = Array3::<f32>::read_npy(std::fs::File::open(&npy).unwrap()).unwrap();
+    assert_eq!(all.dim(), (3, 47, 129));
+    let texts: Vec<String> = (0..3)
+        .map(|k| std::fs::read_to_string(dir.path().join(format!("take-{k}.json"))).unwrap())
+        .collect();
+    assert_ne!(texts[0], texts[1]);
+    assert_ne!(texts[1], texts[2]);
+    assert!(!out.exists(), "with K > 1 the numbered files replace the plain name");
+}
+
+#[test]
+fn long_audio_goes_through_several_windows_on_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("long.wav");
+    write_wav(&wav, 8.0, 44_100);
+    let out = dir.path().join("long.npy");
+    // The fixture model's window is 64 frames; 1 s windows with 0.25 s overlap: 240 frames in
+    // 1 + ceil((240 - 30) / 22) = 11 windows.
+    ok(&s2m(&[
+        "generate",
+        p(&wav),
+        "--model",
+        &model(),
+        "--steps",
+        "2",
+        "--window",
+        "1",
+        "--overlap",
+        "0.25",
+        "-o",
+        p(&out),
+    ]));
+    let motion = read_npy2(&out);
+    assert_eq!(motion.dim(), (240, 129));
+    assert!(motion.iter().all(|v| v.is_finite()));
+    // A window longer than the model's is a usage error naming the limit.
+    let r = s2m(&["generate", p(&wav), "--model", &model(), "--window", "5", "-o", p(&out)]);
+    assert_eq!(r.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("window"),
+        "{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+}
+
+#[test]
+fn batch_carries_on_past_a_bad_file_lists_it_and_resumes_without_redoing_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let inputs = dir.path().join("in");
+    std::fs::create_dir(&inputs).unwrap();
+    write_wav(&inputs.join("a.wav"), 1.0, 16_000);
+    write_wav(&inputs.join("c.wav"), 1.5, 22_050);
+    std::fs::write(inputs.join("b.wav"), b"RIFF\x10\x00\x00\x00WAVEjunk").unwrap();
+    let list = dir.path().join("list.txt");
+    std::fs::write(&list, "# inputs\nin/a.wav\n\nin/b.wav\nin/c.wav\nin/missing.wav\n").unwrap();
+    let out_dir = dir.path().join("out");
+    let run = || {
+        s2m(&[
+            "batch",
+            p(&list),
+            "--out-dir",
+            p(&out_dir),
+            "--format",
+            "npy,json",
+            "--model",
+            &model(),
+            "--steps",
+            "2",
+            "--quiet",
+        ])
+    };
+    let r = run();
+    assert_eq!(r.status.code(), Some(1), "{}", String::from_utf8_lossy(&r.stderr));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("2 generated, 0 skipped"), "{err}");
+    assert!(err.contains("2 of 4 inputs failed"), "{err}");
+    assert!(err.contains("b.wav") && err.contains("missing.wav"), "{err}");
+    for f in ["a.npy", "a.json", "c.npy", "c.json"] {
+        assert!(out_dir.join(f).is_file(), "{f}");
+    }
+    assert!(!out_dir.join("b.npy").exists());
+    assert_eq!(read_npy2(&out_dir.join("c.npy")).nrows(), 45);
+    // A second run skips the finished inputs (their files untouched) and retries the bad ones.
+    let before = std::fs::metadata(out_dir.join("a.npy")).unwrap().modified().unwrap();
+    let r = run();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1));
+    assert!(err.contains("0 generated, 2 skipped"), "{err}");
+    assert_eq!(
+        std::fs::metadata(out_dir.join("a.npy")).unwrap().modified().unwrap(),
+        before
+    );
+    // A folder works too, and an all-good batch exits 0.
+    std::fs::remove_file(inputs.join("b.wav")).unwrap();
+    let r = s2m(&[
+        "batch",
+        p(&inputs),
+        "--out-dir",
+        p(&out_dir),
+        "--model",
+        &model(),
+        "--steps",
+        "2",
+        "--quiet",
+    ]);
+    ok(&r);
+    assert!(String::from_utf8_lossy(&r.stderr).contains("0 generated, 2 skipped"));
+}

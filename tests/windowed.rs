@@ -1,0 +1,352 @@
+//! Windowed generation through the facade: audio longer than one window, seams, streaming,
+//! cancellation.
+
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use ndarray::{Array3, s};
+use s2m::core::Error as CoreError;
+use s2m::core::diffusion::SamplerKind;
+use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
+use s2m::core::testing::fixtures_dir;
+use s2m::core::windowed::{Progress, WindowOptions};
+use s2m::{Device, Generator};
+
+fn tiny() -> Model {
+    Model::load(fixtures_dir().join("model_tiny.safetensors")).expect("load the fixture model")
+}
+
+/// `secs` seconds of 16 kHz speech: assets/hello.wav repeated.
+fn speech(secs: f64) -> Vec<f32> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/hello.wav");
+    let hello = s2m::core::pipeline::load_16k(&AudioInput::Path(&path), Default::default()).expect("hello.wav");
+    let n = (secs * 16_000.0) as usize;
+    hello.iter().copied().cycle().take(n).collect()
+}
+
+fn ddim(steps: usize) -> GenerateOptions {
+    GenerateOptions {
+        sampler: SamplerKind::Ddim { eta: 0.0 },
+        steps: Some(steps),
+        seed: 5,
+        ..GenerateOptions::default()
+    }
+}
+
+#[test]
+fn audio_that_fits_one_window_is_unchanged_by_the_windowing_code() {
+    // The single-window result must not depend on the window settings as long as it fits.
+    let audio = speech(1.5); // 45 frames < 64
+    let input = AudioInput::Samples {
+        samples: &audio,
+        sample_rate: 16_000,
+    };
+    let mut g = Generator::new(tiny(), Device::Cpu).unwrap();
+    let a = g.generate(&input, &ddim(4)).unwrap();
+    let b = g
+        .generate(
+            &input,
+            &GenerateOptions {
+                window: WindowOptions {
+                    window: Some(50),
+                    overlap: 10,
+                    crossfade: 4,
+                },
+                ..ddim(4)
+            },
+        )
+        .unwrap();
+    assert_eq!(a.data, b.data);
+    assert_eq!(a.frames(), 45);
+}
+
+#[test]
+fn long_audio_is_generated_in_windows_and_streaming_gives_the_same_motion() {
+    let model = tiny();
+    let audio = speech(9.0); // 270 frames: 1 + ceil((270 - 64) / 48) = 6 windows of 64
+    let opts = GenerateOptions {
+        num_samples: 2,
+        window: WindowOptions {
+            window: Some(64),
+            overlap: 16,
+            crossfade: 6,
+        },
+        ..ddim(3)
+    };
+    let windows = Arc::new(AtomicUsize::new(0));
+    let seen = Arc::clone(&windows);
+    let observed = GenerateOptions {
+        observer: Some(Arc::new(move |p: &Progress| {
+            assert_eq!(p.windows, Some(6));
+            seen.fetch_max(p.window + 1, Ordering::SeqCst);
+            ControlFlow::Continue(())
+        })),
+        ..opts.clone()
+    };
+    let mut g = Generator::new(model, Device::Cpu).unwrap();
+    let input = AudioInput::Samples {
+        samples: &audio,
+        sample_rate: 16_000,
+    };
+    let whole = g.generate(&input, &observed).unwrap();
+    assert_eq!(whole.data.dim(), (2, 270, 129));
+    assert_eq!(windows.load(Ordering::SeqCst), 6, "windows observed");
+    assert!(whole.data.iter().all(|v| v.is_finite()));
+    // The two samples differ (their own noise in every window).
+    assert_ne!(whole.data.slice(s![0, .., ..]), whole.data.slice(s![1, .., ..]));
+
+    // Streaming the same audio in uneven chunks gives exactly the same frames, in order.
+    let mut stream = g.stream(&opts, 16_000).unwrap();
+    let mut chunks = Vec::new();
+    for piece in audio.chunks(7_777) {
+        chunks.extend(stream.push(piece).unwrap());
+    }
+    chunks.extend(stream.finish().unwrap());
+    assert!(chunks.len() >= 6, "{} chunks", chunks.len());
+    let mut next = 0;
+    for c in &chunks {
+        assert_eq!(c.start, next, "chunks are contiguous");
+        next += c.data.dim().1;
+    }
+    let streamed = s2m::core::windowed::collect(&chunks, 2, 129);
+    assert_eq!(streamed, whole.data, "streamed motion differs from generate()");
+}
+
+#[test]
+fn a_stream_at_another_sample_rate_is_resampled() {
+    let audio16 = speech(3.0);
+    // 48 kHz by zero-order hold is fine for the length check; the content is speech-like.
+    let audio48: Vec<f32> = audio16.iter().flat_map(|&v| [v, v, v]).collect();
+    let mut g = Generator::new(tiny(), Device::Cpu).unwrap();
+    let opts = GenerateOptions {
+        window: WindowOptions {
+            window: Some(40),
+            overlap: 10,
+            crossfade: 4,
+        },
+        ..ddim(2)
+    };
+    let mut stream = g.stream(&opts, 48_000).unwrap();
+    let mut frames = 0;
+    for piece in audio48.chunks(4_800) {
+        frames += stream
+            .push(piece)
+            .unwrap()
+            .iter()
+            .map(|c| c.data.dim().1)
+            .sum::<usize>();
+    }
+    frames += stream.finish().unwrap().iter().map(|c| c.data.dim().1).sum::<usize>();
+    assert_eq!(frames, 90);
+}
+
+#[test]
+fn cancelling_stops_the_generation_with_a_cancelled_error() {
+    let audio = speech(6.0);
+    let calls = Arc::new(AtomicUsize::new(0));
+    let c = Arc::clone(&calls);
+    let opts = GenerateOptions {
+        window: WindowOptions {
+            window: Some(64),
+            overlap: 16,
+            crossfade: 6,
+        },
+        observer: Some(Arc::new(move |p: &Progress| {
+            c.fetch_add(1, Ordering::SeqCst);
+            if p.window == 1 && p.step == 2 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })),
+        ..ddim(4)
+    };
+    let mut g = Generator::new(tiny(), Device::Cpu).unwrap();
+    let e = g
+        .generate(
+            &AudioInput::Samples {
+                samples: &audio,
+                sample_rate: 16_000,
+            },
+            &opts,
+        )
+        .expect_err("cancelled");
+    assert!(matches!(e, s2m::Error::Core(CoreError::Cancelled(_))), "{e}");
+    assert_eq!(calls.load(Ordering::SeqCst), 4 + 2, "no step after the cancel");
+}
+
+#[test]
+fn bad_window_settings_are_refused_before_any_work() {
+    let mut g = Generator::new(tiny(), Device::Cpu).unwrap();
+    let audio = speech(1.0);
+    let input = AudioInput::Samples {
+        samples: &audio,
+        sample_rate: 16_000,
+    };
+    for (window, overlap, crossfade) in [(Some(65), 16, 4), (Some(1), 0, 0), (Some(32), 32, 4), (None, 10, 10)] {
+        let opts = GenerateOptions {
+            window: WindowOptions {
+                window,
+                overlap,
+                crossfade,
+            },
+            ..ddim(2)
+        };
+        let e = g.generate(&input, &opts).expect_err("must fail");
+        assert!(matches!(e, s2m::Error::Core(CoreError::InvalidArgument(_))), "{e}");
+    }
+}
+
+/// Mean |x[f+1] - x[f]| over the 129 values, per frame pair, of sample 0.
+fn speed(data: &Array3<f32>) -> Vec<f64> {
+    let n = data.dim().1;
+    (0..n - 1)
+        .map(|f| {
+            let a = data.slice(s![0, f, ..]);
+            let b = data.slice(s![0, f + 1, ..]);
+            a.iter()
+                .zip(b.iter())
+                .map(|(x, y)| f64::from((y - x).abs()))
+                .sum::<f64>()
+                / 129.0
+        })
+        .collect()
+}
+
+#[test]
+fn seams_between_windows_move_no_faster_than_the_inside_of_the_windows() {
+    // The bundled (trained) model: a random one moves like noise everywhere and would hide a
+    // seam. 8 s in windows of 90 frames (3 s) with 30 frames of overlap: 4 windows, 3 seams.
+    let Ok(model) = s2m::bundled_model() else {
+        panic!("this test needs the bundled model (default feature `bundled-model`)");
+    };
+    let audio = speech(8.0);
+    let (w, o, c) = (90usize, 30usize, 16usize);
+    let opts = GenerateOptions {
+        window: WindowOptions {
+            window: Some(w),
+            overlap: o,
+            crossfade: c,
+        },
+        ..ddim(20)
+    };
+    let mut g = Generator::new(model, Device::Cpu).unwrap();
+    let m = g
+        .generate(
+            &AudioInput::Samples {
+                samples: &audio,
+                sample_rate: 16_000,
+            },
+            &opts,
+        )
+        .unwrap();
+    let n = m.frames();
+    assert_eq!(n, 240);
+    let v = speed(&m.data);
+    // Hand-over frames: the previous window's end (where its frames stop) ± 3 frames.
+    let mut ends = vec![];
+    let mut end = w;
+    while end < n {
+        ends.push(end);
+        end = (end - o).min(n - w) + w;
+    }
+    assert_eq!(ends.len(), 3, "seams at {ends:?}");
+    let near = |f: usize| ends.iter().any(|&e| f + 3 >= e.saturating_sub(c) && f <= e + 3);
+    let inside: Vec<f64> = (0..v.len()).filter(|&f| !near(f)).map(|f| v[f]).collect();
+    let mean_inside = inside.iter().sum::<f64>() / inside.len() as f64;
+    let (worst_f, worst) = (0..v.len())
+        .filter(|&f| near(f))
+        .map(|f| (f, v[f]))
+        .fold((0, 0.0), |acc, x| if x.1 > acc.1 { x } else { acc });
+    // Bar: 3× the mean speed inside the windows (measured: see tests/README.md); a hard cut
+    // without inpainting and crossfade is far above it.
+    let ratio = worst / mean_inside;
+    for &e in &ends {
+        let d: f64 = (0..129)
+            .map(|j| f64::from((m.data[[0, e - c, j]] - m.data[[0, e - c - 1, j]]).abs()))
+            .sum::<f64>()
+            / 129.0;
+        eprintln!("seam {e}: |x[e-c] - x[e-c-1]| = {d:.4}");
+        let row: Vec<String> = (e - 12..(e + 8).min(v.len()))
+            .map(|f| format!("{f}:{:.4}", v[f]))
+            .collect();
+        eprintln!("seam {e}: {}", row.join(" "));
+    }
+    eprintln!("seam speed: worst {worst:.5} at frame {worst_f}, inside mean {mean_inside:.5}, ratio {ratio:.2}");
+    assert!(
+        ratio <= 3.0,
+        "seam at frame {worst_f} moves {ratio:.2}× the inside mean ({worst:.5} vs {mean_inside:.5}); seams {ends:?}"
+    );
+}
+
+/// Peak memory of `examples/generate` on `secs` seconds of 16 kHz speech-like noise (KiB).
+fn example_peak_kib(dir: &std::path::Path, secs: u64) -> (u64, usize) {
+    let wav = dir.join(format!("{secs}s.wav"));
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: 16_000,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
+    let mut state = 0x1234_5678u32;
+    for i in 0..secs * 16_000 {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        // Syllable-like bursts: noise under a 4 Hz envelope.
+        let env = ((i as f32 / 16_000.0 * 4.0 * std::f32::consts::TAU).sin()).max(0.0);
+        w.write_sample(((state >> 20) as i32 - 2048) as i16 * (env * 6.0) as i16)
+            .unwrap();
+    }
+    w.finalize().unwrap();
+    let exe = std::env::current_exe().unwrap();
+    let example = exe.parent().unwrap().parent().unwrap().join("examples/generate");
+    assert!(
+        example.is_file(),
+        "{} missing: `cargo test` builds the examples",
+        example.display()
+    );
+    let model = fixtures_dir().join("model_tiny.safetensors");
+    let out = std::process::Command::new(&example)
+        .arg(&wav)
+        .args([
+            "--model",
+            model.to_str().unwrap(),
+            "--steps",
+            "1",
+            "--window",
+            "64",
+            "--device",
+            "cpu",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let frames: usize = text.split_whitespace().next().unwrap().parse().unwrap();
+    let peak = text
+        .lines()
+        .find_map(|l| l.strip_prefix("peak memory: "))
+        .and_then(|l| l.trim_end_matches(" KiB").parse().ok())
+        .expect("peak memory line (Linux)");
+    std::fs::remove_file(&wav).unwrap();
+    (peak, frames)
+}
+
+#[test]
+fn peak_memory_is_flat_in_audio_length_one_minute_vs_one_hour() {
+    let dir = tempfile::tempdir().unwrap();
+    let (short, short_frames) = example_peak_kib(dir.path(), 60);
+    let (long, long_frames) = example_peak_kib(dir.path(), 3600);
+    assert_eq!((short_frames, long_frames), (1800, 108_000));
+    // Bar: the 1-hour run may use at most 16 MiB more than the 1-minute run. Holding the
+    // hour's 16 kHz samples alone would take 220 MiB, its motion 53 MiB.
+    eprintln!("peak RSS: 1 min {short} KiB, 1 h {long} KiB");
+    assert!(
+        long <= short + 16 * 1024,
+        "peak memory grows with the audio: 1 min {short} KiB, 1 h {long} KiB"
+    );
+}
