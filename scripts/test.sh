@@ -5,12 +5,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { printf '\n=== %s ===\n' "$*"; }
 
-step "system packages (lavapipe for the GPU tests, espeak-ng for the data tests)"
+step "system packages (lavapipe for the GPU tests, espeak-ng for the data tests, node + chromium for the preview test)"
 need=()
-for p in mesa-vulkan-drivers libvulkan1 python3-venv espeak-ng; do
+for p in mesa-vulkan-drivers libvulkan1 python3-venv espeak-ng chromium; do
   dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
 done
 command -v cc >/dev/null 2>&1 || need+=(build-essential) # the linker rustc calls
+command -v node >/dev/null 2>&1 || need+=(nodejs)
+command -v npm >/dev/null 2>&1 || need+=(npm)
 if [ ${#need[@]} -gt 0 ]; then
   sudo=""
   if [ "$(id -u)" != 0 ]; then
@@ -55,6 +57,9 @@ step "rust tests (GPU tests on lavapipe, required)"
 # (The s2m binary does the same on its own; its tests check that with this variable removed.)
 if [ -z "${XDG_RUNTIME_DIR:-}" ] && [ -z "${WAYLAND_DISPLAY:-}" ]; then export NODEVICE_SELECT=1; fi
 S2M_REQUIRE_GPU=1 cargo test --workspace
+
+step "HTML preview in headless Chromium (tests/browser)"
+tests/browser/run.sh
 
 step "benches compile"
 cargo bench --workspace --no-run

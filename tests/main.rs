@@ -93,18 +93,23 @@ fn auto_never_picks_a_software_adapter() {
 }
 
 #[test]
-fn generator_rejects_audio_longer_than_max_frames() {
+fn generator_generates_audio_longer_than_max_frames_in_windows() {
+    // 3 s = 90 frames > the fixture's 64: two windows, every frame generated.
     let mut g = Generator::new(model(), Device::Cpu).unwrap();
-    let samples = vec![0.01f32; 16000 * 3]; // 3 s = 90 frames > 64
-    let err = g
+    let samples: Vec<f32> = (0..16000 * 3).map(|i| 0.1 * (i as f32 * 0.03).sin()).collect();
+    let opts = GenerateOptions {
+        sampler: SamplerKind::Ddim { eta: 0.0 },
+        steps: Some(2),
+        ..GenerateOptions::default()
+    };
+    let m = g
         .generate(
             &AudioInput::Samples {
                 samples: &samples,
                 sample_rate: 16000,
             },
-            &GenerateOptions::default(),
+            &opts,
         )
-        .unwrap_err();
-    let msg = err.to_string();
-    assert!(msg.contains("too long") && msg.contains("64"), "{msg}");
+        .unwrap();
+    assert_eq!(m.data.dim(), (1, 90, 129));
 }

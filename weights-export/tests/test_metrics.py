@@ -84,8 +84,10 @@ def test_beat_align_and_onsets():
 
 def test_compare_table_rows():
     res = {"summary": {"FGD": 1.0, "Var": 0.1, "MaxV": 0.2, "beat_align": 0.5},
-           "validation": {"v": {"generated": {"body": {"speed": 1.0, "autocorr5": 0.9},
-                                              "hands": {"speed": 2.0, "autocorr5": 0.8}},
-                                "real": {"body": {"speed": 2.0}, "hands": {"speed": 4.0}}}}}
+           "validation": {"v": {"generated": {"body": {"speed": 1.0, "autocorr5": 0.9, "jitter": 0.3},
+                                              "hands": {"speed": 2.0, "autocorr5": 0.8, "jitter": 1.5}},
+                                "real": {"body": {"speed": 2.0, "jitter": 0.6},
+                                         "hands": {"speed": 4.0, "jitter": 1.0}}}},
+           "unseen": {"calm": {"hands": {"speed": 0.1}}, "excited": {"hands": {"speed": 0.3}}}}
     t = compare_table([("a", res)])
-    assert "| a | 1.00 | 0.1000 | 0.2000 | 0.500 | 0.50 | 0.50 | 0.80 |" in t
+    assert "| a | 1.00 | 0.1000 | 0.2000 | 0.500 | 0.50 | 0.50 | 1.50 | 0.80 | 0.100 / 0.300 / - |" in t

@@ -382,3 +382,36 @@ def test_train_with_a_model_files_encoder(beat2_dir, tmp_path):
     for k, v in ref.prosody_encoder.state_dict().items():
         assert torch.equal(got.prosody_encoder.state_dict()[k], v), k
     assert torch.equal(got.gcmvn_mean, ref.gcmvn_mean) and torch.equal(got.gcmvn_std, ref.gcmvn_std)
+
+
+def test_speed_perturbation_retimes_motion_and_audio_together():
+    assert dn.speed_factors("") == [1.0]
+    assert dn.speed_factors("0.8, 1.25,1") == [1.0, 0.8, 1.25]
+    with pytest.raises(ValueError, match="outside"):
+        dn.speed_factors("3")
+    # retime: linear resampling that keeps the first and last frame (abs 1e-6)
+    m = np.stack([np.arange(20, dtype=np.float32)] * 129, axis=1)
+    r = dn.retime(m, 16)
+    np.testing.assert_allclose(r[:, 0], np.linspace(0, 19, 16), rtol=0, atol=1e-5)
+    # audio played 1.25x faster: 4/5 of the samples, a 100 Hz tone becomes 125 Hz
+    t = np.arange(16000) / SR
+    fast = dn.perturbed_audio(np.sin(2 * np.pi * 100 * t).astype(np.float32), 1.25)
+    assert abs(len(fast) - 12800) <= 1
+    spec = np.abs(np.fft.rfft(fast))
+    assert abs(np.argmax(spec) * SR / len(fast) - 125) < 2
+    # prepare: each factor adds its windows, retimed to the bucket length
+    rng = np.random.default_rng(1)
+    clips = [Clip("a", "a1", _speechlike(60 * SR // FPS, rng),
+                  rng.standard_normal((60, 129)).astype(np.float32), "mem")]
+    torch.manual_seed(0)
+    enc = ECAPA_TDNN(preset("tiny").prosody_encoder).eval()
+    gm, gs = torch.full((80,), 10.0), torch.full((80,), 3.0)
+    plain = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8), log=lambda *_: None)
+    fast = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8, speed="1.25"),
+                      log=lambda *_: None)
+    n20 = len(win.windows(clips, 20, 8))
+    assert fast.n_windows == plain.n_windows + n20
+    xs, _ = fast.buckets[16]
+    mean, std = win.stats(clips)
+    want = (dn.retime(clips[0].motion[0:20], 16) - mean) / std
+    np.testing.assert_allclose(xs[plain.n_windows].numpy(), want, rtol=0, atol=1e-5)

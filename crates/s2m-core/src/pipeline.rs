@@ -157,8 +157,9 @@ impl Model {
 /// prosody vector summarises far less than that.
 pub const MAX_ENCODER_FRAMES: usize = 60_000;
 
-/// DDIM step count when none is given.
-pub const DEFAULT_DDIM_STEPS: usize = 50;
+/// DDIM step count when none is given: 20, chosen by measurement on the bundled model (README
+/// "Choosing the sampler": the fastest setting whose metrics stay close to DDPM-1000's).
+pub const DEFAULT_DDIM_STEPS: usize = 20;
 
 /// Most motion samples one [`generate`] call draws (the batch is held in memory at once, twice
 /// for classifier-free guidance); more is an [`Error::InvalidArgument`] before anything is
@@ -175,14 +176,16 @@ pub enum AudioInput<'a> {
     Samples { samples: &'a [f32], sample_rate: u32 },
 }
 
-/// Options of one generation call. `Default` gives DDPM-1000, the model's guidance, seed 0,
-/// one sample.
+/// Options of one generation call. `Default` gives DDIM (η = 0) with [`DEFAULT_DDIM_STEPS`]
+/// steps, the model's guidance, seed 0, one sample, default windows. The paper's sampler is
+/// `sampler: SamplerKind::Ddpm, steps: None` (all T steps, 50× slower).
 #[derive(Clone, Debug)]
 pub struct GenerateOptions {
     /// DDPM (fixed small variance) or DDIM with η.
     pub sampler: SamplerKind,
     /// Kept diffusion steps K: DDPM respaces by one section of K (`None` = all T); DDIM uses
-    /// `"ddimK"` (`None` = 50), falling back to the section rule when no stride gives K.
+    /// `"ddimK"` (`None` = [`DEFAULT_DDIM_STEPS`]), falling back to the section rule when no
+    /// stride gives K.
     pub steps: Option<usize>,
     /// Classifier-free guidance scale (`None` = the model's default, 2.5); 1 skips the
     /// unconditional pass.
@@ -208,7 +211,7 @@ pub struct GenerateOptions {
 impl Default for GenerateOptions {
     fn default() -> Self {
         Self {
-            sampler: SamplerKind::Ddpm,
+            sampler: SamplerKind::Ddim { eta: 0.0 },
             steps: None,
             guidance: None,
             seed: 0,

@@ -321,19 +321,26 @@ def _cmd(a) -> int:
 
 
 def compare_table(named: list[tuple[str, dict]]) -> str:
-    """One row per evaluated run: FGD, Var, MaxV, beat alignment, and the generated/real ratio
-    of hand and body speed on the validation clips."""
+    """One row per evaluated run: FGD, Var, MaxV, beat alignment, the generated/real ratios of
+    speed and jitter on the validation clips (worst clip for jitter), and the hand speed of the
+    calm / excited / null unseen inputs (style response)."""
     lines = ["| run | FGD | Var | MaxV | beat align | body speed gen/real | hand speed gen/real |"
-             " hands autocorr5 |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             " worst jitter gen/real | hands autocorr5 | hand speed calm / excited / null |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for label, res in named:
         s = res["summary"]
-        v = res["validation"].values()
+        v = list(res["validation"].values())
         ratio = {p: float(np.mean([r["generated"][p]["speed"] / r["real"][p]["speed"] for r in v]))
                  for p in ("body", "hands")}
+        jitter = max(r["generated"][p]["jitter"] / r["real"][p]["jitter"] for r in v
+                     for p in ("body", "hands"))
         ac = float(np.mean([r["generated"]["hands"]["autocorr5"] for r in v]))
+        u = res.get("unseen", {})
+        style = " / ".join(f"{u[k]['hands']['speed']:.3f}" if k in u else "-"
+                           for k in ("calm", "excited", "null"))
         lines.append(f"| {label} | {s['FGD']:.2f} | {s['Var']:.4f} | {s['MaxV']:.4f} | "
                      f"{s['beat_align']:.3f} | {ratio['body']:.2f} | {ratio['hands']:.2f} | "
-                     f"{ac:.2f} |")
+                     f"{jitter:.2f} | {ac:.2f} | {style} |")
     return "\n".join(lines) + "\n"
 
 

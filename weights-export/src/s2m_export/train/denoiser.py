@@ -95,7 +95,7 @@ PRESETS = {
     "cpu-demo": dict(model_preset="demo", latent_dim=128, num_layers=4, ff_size=256,
                      num_heads=4, dropout=0.05, lengths="45,90,150,240,300", tokens=2880,
                      steps=6000, lr=1e-3, warmup=200, lambda_vel=0.5, ema=0.998, mirror=True,
-                     speed="0.8,0.9,1.12,1.25", checkpoint_every=500),
+                     checkpoint_every=500),
     # A few seconds: CI's end-to-end check.
     "toy": dict(model_preset="tiny", lengths="16,32", stride=8, tokens=128, steps=4, lr=1e-3,
                 warmup=0, ema=0.9, checkpoint_every=2, log_every=1),
