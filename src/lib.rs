@@ -19,8 +19,15 @@
 //! ([`gpu`]). The prosody encoder always runs on the CPU (once per clip); the device choice
 //! decides where the guided diffusion loop runs.
 
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 pub use s2m_core as core;
+/// The array crate of [`Motion::data`](s2m_core::pipeline::Motion) and the other public
+/// signatures, re-exported so applications use the same version.
+pub use s2m_core::ndarray;
 pub use s2m_gpu as gpu;
+/// The GPU API of [`gpu`]'s public signatures, re-exported for the same reason.
+pub use s2m_gpu::wgpu;
 
 use s2m_core::diffusion::Sampler;
 use s2m_core::diffusion::cpu::CpuSampler;
@@ -29,6 +36,7 @@ use s2m_core::windowed::MotionChunk;
 
 /// The facade's error: a core (CPU path) or a GPU error.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     #[error(transparent)]
     Core(#[from] s2m_core::Error),
@@ -68,6 +76,7 @@ pub fn bundled_model() -> Result<Model> {
 
 /// Where the diffusion loop runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum Device {
     /// The ndarray reference path.
     Cpu,
@@ -89,6 +98,8 @@ pub struct Generator {
     model: Model,
     backend: Backend,
     description: String,
+    /// Built with `Device::Auto`: a GPU failure while sampling falls back to the CPU.
+    auto: bool,
 }
 
 impl std::fmt::Debug for Generator {
@@ -104,31 +115,41 @@ impl Generator {
     /// Bind `model` to `device`. `Device::Auto` logs which device it chose and why.
     pub fn new(model: Model, device: Device) -> Result<Self> {
         use s2m_gpu::{AdapterPolicy, GpuContext};
-        let on_gpu = |ctx: GpuContext, model: Model| -> Result<Self> {
+        // The GPU sampler on `ctx`, with its description (weights uploaded).
+        let gpu = |ctx: GpuContext, model: &Model| -> Result<(Box<s2m_gpu::GpuSampler>, String)> {
             let description = format!("GPU {} ({:?})", ctx.adapter_info().name, ctx.adapter_info().backend);
             let sampler = s2m_gpu::GpuSampler::new(std::sync::Arc::new(ctx), &model.denoiser)?;
-            Ok(Self {
-                model,
-                backend: Backend::Gpu(Box::new(sampler)),
-                description,
-            })
+            Ok((Box::new(sampler), description))
         };
-        let on_cpu = |model: Model| Self {
-            model,
-            backend: Backend::Cpu,
-            description: "CPU (ndarray reference path)".into(),
-        };
-        match device {
-            Device::Cpu => Ok(on_cpu(model)),
-            Device::Gpu => on_gpu(GpuContext::new(AdapterPolicy::AllowSoftware)?, model),
+        let cpu_description = "CPU (ndarray reference path)".to_string();
+        let (backend, description) = match device {
+            Device::Cpu => (Backend::Cpu, cpu_description),
+            Device::Gpu => {
+                let (s, d) = gpu(GpuContext::new(AdapterPolicy::AllowSoftware)?, &model)?;
+                (Backend::Gpu(s), d)
+            }
             Device::Auto => match GpuContext::new(AdapterPolicy::HardwareOnly) {
-                Ok(ctx) => on_gpu(ctx, model),
                 Err(e) => {
                     log::info!("device auto: no hardware GPU, sampling on the CPU ({e})");
-                    Ok(on_cpu(model))
+                    (Backend::Cpu, cpu_description)
                 }
+                // An adapter exists; if the device cannot take the model (out of memory, lost,
+                // a limit too small), say so and use the CPU.
+                Ok(ctx) => match gpu(ctx, &model) {
+                    Ok((s, d)) => (Backend::Gpu(s), d),
+                    Err(e) => {
+                        log::warn!("device auto: the GPU failed ({e}); sampling on the CPU instead");
+                        (Backend::Cpu, cpu_description)
+                    }
+                },
             },
-        }
+        };
+        Ok(Self {
+            model,
+            backend,
+            description,
+            auto: device == Device::Auto,
+        })
     }
 
     /// The model this generator runs.
@@ -175,17 +196,28 @@ impl Generator {
         })
     }
 
-    /// Audio in, motion out (see [`s2m_core::pipeline::generate`]).
+    /// Audio in, motion out (see [`s2m_core::pipeline::generate`]). With `Device::Auto`, a GPU
+    /// failure during sampling (device lost, out of memory) is logged as a warning and the
+    /// request is run again on the CPU, which this generator then keeps using.
     pub fn generate(&mut self, input: &AudioInput<'_>, opts: &GenerateOptions) -> Result<Motion> {
-        match &mut self.backend {
+        let result = match &mut self.backend {
             Backend::Cpu => {
                 let mut sampler = CpuSampler::new(&self.model.denoiser);
-                Ok(s2m_core::pipeline::generate(&self.model, input, opts, &mut sampler)?)
+                return Ok(s2m_core::pipeline::generate(&self.model, input, opts, &mut sampler)?);
             }
             Backend::Gpu(sampler) => {
                 let sampler: &mut dyn Sampler = sampler.as_mut();
-                Ok(s2m_core::pipeline::generate(&self.model, input, opts, sampler)?)
+                s2m_core::pipeline::generate(&self.model, input, opts, sampler)
             }
+        };
+        match result {
+            Err(s2m_core::Error::Backend(msg)) if self.auto => {
+                log::warn!("device auto: the GPU failed while sampling ({msg}); continuing on the CPU");
+                self.backend = Backend::Cpu;
+                self.description = "CPU (ndarray reference path; GPU failed)".into();
+                self.generate(input, opts)
+            }
+            other => Ok(other?),
         }
     }
 }

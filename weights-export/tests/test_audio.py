@@ -52,3 +52,31 @@ def test_resample_identity_and_length():
     x = torch.randn(1001)
     assert audio.resample(x, 16000) is x
     assert audio.resample(x, 22050).shape[0] == (1001 * 16000 + 22050 - 1) // 22050
+
+
+def test_read_wav_turns_every_corruption_into_a_value_error_naming_the_file(tmp_path):
+    """2000 corrupted copies (bytes of the first 64 changed, some truncated): every failure is
+    a ValueError naming the file, never wave's bare RuntimeError or a numpy reshape error."""
+    import random
+
+    good = tmp_path / "good.wav"
+    audio.write_wav(good, (0.3 * np.sin(np.arange(1600) * 0.1)).astype(np.float32), 16000)
+    data = good.read_bytes()
+    rng = random.Random(0)
+    bad = tmp_path / "bad.wav"
+    failures = 0
+    for _ in range(2000):
+        b = bytearray(data)
+        for _ in range(rng.randint(1, 4)):
+            b[rng.randint(0, 63)] = rng.randint(0, 255)
+        if rng.random() < 0.3:
+            b = b[:rng.randint(0, len(b))]
+        bad.write_bytes(bytes(b))
+        try:
+            x, rate = audio.read_wav(bad)
+        except ValueError as e:
+            failures += 1
+            assert str(bad) in str(e)
+        else:
+            assert rate > 0 and x.dtype == np.float32 and np.isfinite(x).all()
+    assert failures > 100

@@ -56,6 +56,13 @@ pub fn run(a: BatchArgs) -> Result<()> {
                 }
             }
             Ok(false) => skipped += 1,
+            Err(e) if crate::progress::interrupted() => {
+                eprintln!(
+                    "s2m batch: interrupted at {} ({done} generated, {skipped} skipped); run the same command to resume",
+                    input.display()
+                );
+                return Err(e);
+            }
             Err(e) => {
                 let msg = crate::one_line(&e);
                 if !a.common.quiet {

@@ -1,5 +1,6 @@
 //! `s2m` — the command-line tool. Exit codes: 0 success, 1 error (one line on stderr, the
-//! cause chain joined by ": "), 2 usage error (from clap).
+//! cause chain joined by ": "), 2 usage error (from clap), 130 interrupted (Ctrl-C; nothing
+//! partial is left behind).
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
@@ -232,11 +233,16 @@ fn main() -> ExitCode {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(filter))
         .format_timestamp(None)
         .init();
+    progress::install_interrupt_handler();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             if is_broken_pipe(&e) {
                 return ExitCode::SUCCESS;
+            }
+            if progress::interrupted() {
+                eprintln!("s2m: interrupted: {}", one_line(&e));
+                return ExitCode::from(130);
             }
             eprintln!("s2m: error: {}", one_line(&e));
             ExitCode::FAILURE

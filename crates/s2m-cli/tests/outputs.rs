@@ -322,3 +322,47 @@ fn batch_carries_on_past_a_bad_file_lists_it_and_resumes_without_redoing_work() 
     ok(&r);
     assert!(String::from_utf8_lossy(&r.stderr).contains("0 generated, 2 skipped"));
 }
+
+#[test]
+fn ctrl_c_during_a_long_generation_leaves_no_output_and_exits_130() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("long.wav");
+    write_wav(&wav, 120.0, 16_000);
+    let out = dir.path().join("out.npy");
+    std::fs::write(&out, b"an older result").unwrap();
+    let new = dir.path().join("new.bvh");
+    let child = Command::new(env!("CARGO_BIN_EXE_s2m"))
+        .args([
+            "generate",
+            p(&wav),
+            "--model",
+            &model(),
+            "--sampler",
+            "ddpm",
+            "-o",
+            p(&out),
+            "-o",
+            p(&new),
+        ])
+        .env_remove("NODEVICE_SELECT")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let r = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(130), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"an older result");
+    assert!(!new.exists());
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "no temporary files left: {names:?}");
+}

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 /// Everything that can go wrong in the CPU path. Messages are one line and
 /// name the file or tensor involved, so the CLI can print them as they are.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// An operating-system I/O failure on a named file.
     #[error("{path}: {source}")]

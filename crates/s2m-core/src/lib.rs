@@ -10,6 +10,8 @@
 //! - Waveforms are f32 mono in [-1, 1]; the fbank sees them scaled by 2^15.
 //! - Angles are radians (axis-angle), motion runs at the model's fps (30).
 
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 pub mod audio;
 pub mod config;
 pub mod diffusion;
@@ -20,8 +22,13 @@ pub mod mdm;
 pub mod noise;
 pub mod ops;
 pub mod pipeline;
+// Test support (assertion helpers that panic by design, seeded random models); still shipped,
+// see ARCHITECTURE.md.
+#[allow(clippy::panic, clippy::unwrap_used, clippy::expect_used)]
 pub mod testing;
 pub mod weights;
 pub mod windowed;
 
 pub use error::{Error, Result};
+/// The array crate of the public signatures, re-exported so users share its version.
+pub use ndarray;

@@ -168,6 +168,7 @@ pub const MAX_NUM_SAMPLES: usize = 256;
 
 /// Where the audio comes from.
 #[derive(Clone, Debug)]
+#[non_exhaustive]
 pub enum AudioInput<'a> {
     /// An audio file on disk: WAV (hound), FLAC, MP3, OGG/Vorbis (symphonia); mono by
     /// [`GenerateOptions::downmix`]. Files longer than one window are decoded as a stream.

@@ -16,6 +16,7 @@ use crate::{Error, Result};
 
 /// Which adapters may be chosen.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum AdapterPolicy {
     /// Only hardware GPUs (discrete, integrated, virtual). The default: a software rasterizer
     /// (llvmpipe/lavapipe, SwiftShader, WARP) runs the denoiser ~75× slower than the CPU path.

@@ -3,6 +3,7 @@
 /// Everything that can go wrong on the GPU path. Messages are one line and name the kernel,
 /// buffer or adapter involved.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// A failure of the CPU-side code this crate builds on (weights, config, arguments, noise).
     #[error(transparent)]

@@ -15,6 +15,8 @@
 //! a multiple of 4 for vec4 loads) on the device (see [`weights::relayout_linear`]). The prosody encoder (ECAPA-TDNN) stays on the CPU: it runs
 //! once per clip.
 
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+
 pub mod context;
 pub mod error;
 pub mod forward;
@@ -28,3 +30,6 @@ pub use context::{AdapterPolicy, Counters, GpuContext, is_software, select_adapt
 pub use error::{Error, Result};
 pub use forward::{GpuDenoiser, Shape};
 pub use sampler::{GpuSampler, SampleStats};
+
+/// The GPU API of the public signatures, re-exported so users share its version.
+pub use wgpu;

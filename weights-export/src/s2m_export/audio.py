@@ -7,6 +7,7 @@ I/O is gone in 2.9+. Resampling and the fbank are torchaudio's, which are the re
 from __future__ import annotations
 
 import math
+import struct
 import wave
 from pathlib import Path
 
@@ -30,8 +31,13 @@ def read_wav(path: str | Path, channel: int | None = None) -> tuple[np.ndarray, 
                 w.getnchannels(), w.getsampwidth(), w.getframerate(), w.getnframes()
             )
             raw = w.readframes(nframes)
-    except (wave.Error, EOFError) as exc:
-        raise ValueError(f"{path}: not a PCM WAV file ({exc})") from exc
+    except (wave.Error, EOFError, RuntimeError, struct.error, OverflowError) as exc:
+        # `wave` raises a bare RuntimeError for a chunk size that seeks past the end.
+        raise ValueError(f"{path}: not a PCM WAV file ({type(exc).__name__}: {exc})") from exc
+    if nch < 1 or rate < 1:
+        raise ValueError(f"{path}: not a PCM WAV file ({nch} channels at {rate} Hz)")
+    if len(raw) % (nch * width):
+        raise ValueError(f"{path}: truncated PCM data ({len(raw)} bytes for {nch} channels of {width} bytes)")
     if width == 1:
         data = (np.frombuffer(raw, dtype=np.uint8).astype(np.float32) - 128.0) / 128.0
     elif width == 2:

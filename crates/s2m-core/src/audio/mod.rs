@@ -75,6 +75,7 @@ impl Waveform {
 
 /// How a multi-channel file becomes mono (mono files are unaffected).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum Downmix {
     /// Mean of all channels per frame (computed in f64, rounded once to f32). Our default: on
     /// real stereo speech it differs from channel 0 by up to 5.6 nats of log-mel (0 on dual-mono).
