@@ -9,7 +9,7 @@
 // which moves a result by at most ~1 ulp per step.)
 //
 // Bindings (group 0):
-//   0  uniform        p  : StepParams { kind, guided, batch, frames, dim, guidance, c0..c4, _pad }
+//   0  uniform        p  : StepParams { kind, guided, batch, frames, dim, guidance, c0..c4, step }
 //                          kind 0 = DDPM (c0 coef1, c1 coef2, c2 noise_scale),
 //                          kind 1 = DDIM (c0 sqrt_recip_ab, c1 sqrt_recipm1_ab, c2 sqrt_ab_prev,
 //                                         c3 dir_coef, c4 sigma)
@@ -17,7 +17,11 @@
 //                          position 0 (the condition token) is skipped; sequences 0..batch are
 //                          conditional, batch..2·batch unconditional (when guided)
 //   2  storage, read  z  : [batch, frames, dim]   this step's standard-normal draw (host-generated)
-//   3  storage, rw    x  : [batch, frames, dim]   the current sample, updated in place
+//   3  storage, rw    x  : [batch, frames, dim] + 1  the current sample, updated in place, then
+//                          ONE overflow slot at index batch·frames·dim: 0 until an update is
+//                          not finite, then the step (j + 1) where that first happened (every
+//                          writer of one dispatch writes the same value; later steps keep it).
+//                          The host zeroes it per call and reads it with the final readback.
 // Overrides: WG (threads per workgroup, default 256).
 // Dispatch: flat over batch·frames·dim elements, element = (y · num_workgroups.x + x) · WG + lid.
 
@@ -33,7 +37,7 @@ struct StepParams {
     c2: f32,
     c3: f32,
     c4: f32,
-    _pad: u32,
+    step: u32,
 }
 
 override WG: u32 = 256u;
@@ -65,12 +69,21 @@ fn main(
     }
     let xt = x[idx];
     let zi = z[idx];
+    var next: f32;
     if (p.kind == 0u) {
         let mean = p.c0 * pred + p.c1 * xt;
-        x[idx] = mean + p.c2 * zi;
+        next = mean + p.c2 * zi;
     } else {
         let eps = (p.c0 * xt - pred) / p.c1;
         let mean = pred * p.c2 + p.c3 * eps;
-        x[idx] = mean + p.c4 * zi;
+        next = mean + p.c4 * zi;
+    }
+    x[idx] = next;
+    // Exponent all ones: inf or NaN (bit test; fast-math cannot fold it away).
+    if ((bitcast<u32>(next) & 0x7f800000u) == 0x7f800000u) {
+        let slot = p.batch * per;
+        if (x[slot] == 0.0) {
+            x[slot] = f32(p.step);
+        }
     }
 }

@@ -381,3 +381,35 @@ fn windowed_generation_on_the_gpu_matches_the_cpu() {
         1e-6,
     );
 }
+
+#[test]
+fn overflow_in_the_sampling_loop_is_an_error_naming_the_step_on_cpu_and_gpu() {
+    // A guidance scale of 1e38 overflows f32 at the first step: never a file of NaNs.
+    let audio = speech(1.0);
+    let input = AudioInput::Samples {
+        samples: &audio,
+        sample_rate: 16_000,
+    };
+    let opts = GenerateOptions {
+        guidance: Some(1e38),
+        ..ddim(4)
+    };
+    let mut devices = vec![Device::Cpu];
+    if super::gpu_available("overflow_in_the_sampling_loop_is_an_error_naming_the_step_on_cpu_and_gpu") {
+        devices.push(Device::Gpu);
+    }
+    // ddim4 keeps steps 0, 250, 500, 750; the loop starts at 750, where x0 is still finite
+    // (about 1e38), and the update of the next step overflows.
+    for device in devices {
+        let e = Generator::new(tiny(), device)
+            .unwrap()
+            .generate(&input, &opts)
+            .expect_err("must overflow");
+        let msg = e.to_string();
+        assert!(
+            matches!(e, s2m::Error::Core(CoreError::NonFinite(_))),
+            "{device:?}: {msg}"
+        );
+        assert!(msg.contains("overflowed at step t = 500"), "{device:?}: {msg}");
+    }
+}

@@ -14,7 +14,7 @@ mod progress;
 use anyhow::{Context, Result, bail};
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use ndarray::{Array1, Array3, Array4, ArrayD, Axis, Ix1};
-use ndarray_npy::{ReadNpyExt, WriteNpyExt};
+use ndarray_npy::WriteNpyExt;
 
 use s2m::core::audio::Downmix;
 use s2m::core::diffusion::SamplerKind;
@@ -428,20 +428,19 @@ fn split_noise(arr: ArrayD<f32>) -> Result<(Array3<f32>, Option<Array4<f32>>)> {
     }
 }
 
-/// Largest .npy input (`--noise`, `--prosody`) read: 1 GiB.
-const MAX_NPY_BYTES: u64 = 1 << 30;
-
-/// Read a float32 .npy file. The header's shape is checked against the bytes actually present
-/// before the array is allocated, so a corrupt header cannot ask for terabytes.
+/// Read a float32 .npy file (`--noise`, `--prosody`): at most
+/// [`s2m::core::export::npy::MAX_NPY_BYTES`], its header checked against its size before the
+/// array is allocated (`s2m::core::export::npy::read_f32`).
 fn read_npy(path: &Path) -> Result<ArrayD<f32>> {
     let f = File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
     let len = f
         .metadata()
         .with_context(|| format!("{}: cannot open", path.display()))?
         .len();
-    if len > MAX_NPY_BYTES {
+    let max = s2m::core::export::npy::MAX_NPY_BYTES as u64;
+    if len > max {
         bail!(
-            "{}: {len} bytes is larger than the {MAX_NPY_BYTES} bytes accepted for a .npy input",
+            "{}: {len} bytes is larger than the {max} bytes accepted for a .npy input",
             path.display()
         );
     }
@@ -449,23 +448,7 @@ fn read_npy(path: &Path) -> Result<ArrayD<f32>> {
     BufReader::new(f)
         .read_to_end(&mut bytes)
         .with_context(|| format!("{}: read failed", path.display()))?;
-    let mut rest = bytes.as_slice();
-    let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
-        .with_context(|| format!("{}: not a float32 .npy array", path.display()))?;
-    let need = header
-        .shape
-        .iter()
-        .try_fold(4usize, |acc, &d| acc.checked_mul(d))
-        .filter(|&n| n <= rest.len());
-    if need.is_none() {
-        bail!(
-            "{}: the .npy header claims shape {:?} (float32) but the file holds only {} data bytes (truncated or corrupt)",
-            path.display(),
-            header.shape,
-            rest.len()
-        );
-    }
-    ArrayD::<f32>::read_npy(bytes.as_slice()).with_context(|| format!("{}: not a float32 .npy array", path.display()))
+    Ok(s2m::core::export::npy::read_f32(&bytes, &path.display().to_string())?)
 }
 
 /// Refuse an output path that cannot receive a file before doing any work: a directory (or a

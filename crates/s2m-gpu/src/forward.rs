@@ -70,7 +70,8 @@ impl Sizes {
     fn of(cfg: &DenoiserConfig, s: Shape) -> Self {
         let (d, dim, rows) = (cfg.latent_dim, cfg.motion_dim, s.rows());
         Self {
-            x: s.batch * s.frames * dim,
+            // + the step kernel's overflow slot (step.wgsl).
+            x: s.batch * s.frames * dim + 1,
             prosody: s.seqs * cfg.prosody_dim,
             pose: s.batch * s.frames * d,
             pemb: s.seqs * d,
@@ -539,6 +540,8 @@ impl GpuDenoiser {
             .ok_or_else(|| Error::InvalidArgument("write before ensure".into()))?;
         let q = self.ctx.queue();
         q.write_buffer(&ws.buffers.x, 0, bytemuck::cast_slice(x));
+        // Zero the step kernel's overflow slot right after x (step.wgsl).
+        q.write_buffer(&ws.buffers.x, (x.len() * 4) as u64, bytemuck::bytes_of(&0f32));
         q.write_buffer(&ws.buffers.prosody, 0, bytemuck::cast_slice(prosody));
         Ok(())
     }

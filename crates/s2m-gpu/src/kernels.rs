@@ -90,7 +90,9 @@ pub struct StepParams {
     pub c2: f32,
     pub c3: f32,
     pub c4: f32,
-    pub _pad: u32,
+    /// 1-based index of the spaced step in loop order's terms: j + 1 for spaced step j. The
+    /// kernel writes it into the overflow slot of x when an update is not finite.
+    pub step: u32,
 }
 
 impl StepParams {
@@ -131,7 +133,7 @@ impl StepParams {
             c2: c[2],
             c3: c[3],
             c4: c[4],
-            _pad: 0,
+            step: 0,
         }
     }
 }

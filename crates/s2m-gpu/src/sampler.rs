@@ -31,7 +31,7 @@ pub struct SampleStats {
     pub max_submits_per_step: u64,
     /// Readbacks during the whole call (the invariant: 1).
     pub readbacks: u64,
-    /// Bytes read back during the whole call (B·N·129·4).
+    /// Bytes read back during the whole call (B·N·129·4 + 4: the sample and the overflow slot).
     pub bytes_read_back: u64,
     /// Bytes read back before the final readback (the invariant: 0).
     pub bytes_read_back_in_loop: u64,
@@ -73,11 +73,12 @@ impl GpuSampler {
         &self.den
     }
 
-    /// Benchmark hook: one real guided step for `batch × frames` at spaced step `j` of
-    /// `schedule` (DDPM, guidance 2.5) — exactly the per-step work of a sampling call: the
-    /// step uniform and the step's noise z are generated and written, then one submit of
-    /// forward over `2·batch` sequences + CFG/step; waits for the device. Runs on whatever x
-    /// the buffers hold (the update is applied to it, as in a real loop).
+    /// Per-kernel report hook (`examples/report.rs`): one guided step for `batch × frames` at
+    /// spaced step `j` of `schedule` (DDPM, guidance 2.5) — the step uniform and the step's
+    /// noise z generated and written, then one submit of forward over `2·batch` sequences +
+    /// CFG/step — and a wait for the device. Runs on whatever x the buffers hold (the update is
+    /// applied to it). Not the sampling loop: [`Sampler::sample`] keeps two steps in flight
+    /// and waits only at its final readback; `benches/gpu.rs` times `sample` itself.
     pub fn bench_step(&mut self, batch: usize, frames: usize, schedule: &SpacedSchedule, j: usize) -> Result<()> {
         if j >= schedule.len() {
             return Err(Error::InvalidArgument(format!(
@@ -158,7 +159,7 @@ impl GpuSampler {
         for j in (0..steps).rev() {
             let t = req.schedule.timesteps[j];
             let before_step = ctx.counters().submits;
-            let params = StepParams::new(
+            let mut params = StepParams::new(
                 &coefs(req.schedule, req.kind, j),
                 guided,
                 req.guidance,
@@ -166,6 +167,7 @@ impl GpuSampler {
                 frames,
                 dim,
             );
+            params.step = (j + 1) as u32;
             for (b, zb) in self.host.chunks_exact_mut(per).enumerate() {
                 req.noise.z_for(b, j, steps, zb)?;
             }
@@ -205,11 +207,21 @@ impl GpuSampler {
             .ok_or_else(|| Error::InvalidArgument("no workspace".into()))?
             .buffers
             .x;
-        let x = ctx.read_f32("sample x0", x_buf, 0, batch * per)?;
+        // x and the step kernel's overflow slot, in the one readback.
+        let mut x = ctx.read_f32("sample x0", x_buf, 0, batch * per + 1)?;
+        let overflow = x.pop().unwrap_or(0.0);
         let end = ctx.counters();
         stats.readbacks = end.readbacks - start.readbacks;
         stats.bytes_read_back = end.bytes_read_back - start.bytes_read_back;
         self.stats = stats;
+        if overflow != 0.0 {
+            let j = (overflow as usize).saturating_sub(1);
+            let t = req.schedule.timesteps.get(j).copied().unwrap_or(0);
+            return Err(Error::Core(s2m_core::Error::NonFinite(format!(
+                "sampling overflowed at step t = {t} (guidance {}): the model's outputs or the guidance scale exceed f32",
+                req.guidance
+            ))));
+        }
         if let Some(i) = x.iter().position(|v| !v.is_finite()) {
             return Err(Error::Core(s2m_core::Error::NonFinite(format!(
                 "sampled motion (sample {}, frame {}, value {})",
