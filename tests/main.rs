@@ -1,6 +1,8 @@
 //! Integration tests of the facade (`s2m::Generator`): the same request on the CPU and on the
-//! GPU path gives the same motion. One binary; GPU cases skip with a printed reason when no
-//! adapter exists, unless `S2M_REQUIRE_GPU=1` (CI) turns that into a failure.
+//! GPU path gives the same motion. One binary. GPU cases are `#[ignore = "needs a GPU adapter
+//! …"]` (listed as ignored, not passed, by a plain `cargo test`); `-- --include-ignored` runs
+//! them and a missing adapter fails them. With `S2M_REQUIRE_GPU=1` (CI)
+//! `gpu_tests_run_when_required` fails when they were not asked for or no adapter exists.
 
 mod windowed;
 
@@ -8,7 +10,7 @@ use std::path::PathBuf;
 
 use s2m::core::diffusion::SamplerKind;
 use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
-use s2m::core::testing::{assert_nmse, fixtures_dir};
+use s2m::core::testing::{assert_nmse, diff, fixtures_dir};
 use s2m::gpu::{AdapterPolicy, GpuContext};
 use s2m::{Device, Generator};
 
@@ -20,26 +22,37 @@ fn hello() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/hello.wav")
 }
 
-/// Whether a GPU test may run; prints why not, or panics when `S2M_REQUIRE_GPU=1`.
-fn gpu_available(test: &str) -> bool {
-    match GpuContext::new(AdapterPolicy::AllowSoftware) {
-        Ok(_) => true,
-        Err(e) => {
-            assert!(
-                std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1"),
-                "{test}: S2M_REQUIRE_GPU=1 but: {e}"
-            );
-            eprintln!("{test}: skipped, no GPU adapter ({e})");
-            false
-        }
+/// GPU vs CPU whole samples through the facade (NMSE of the motion). SPEC §9's contract, 1e-6,
+/// passes a tanh-approximated GELU on the GPU; the two paths differ only in f32 summation order
+/// (measured on lavapipe: see tests/README.md).
+const GPU_VS_CPU_NMSE: f64 = 1e-11;
+
+/// For the `#[ignore]`d GPU tests: panics when no adapter exists (they were asked for).
+fn require_gpu(test: &str) {
+    if let Err(e) = GpuContext::new(AdapterPolicy::AllowSoftware) {
+        panic!("{test}: no GPU adapter ({e}); GPU tests need one when run");
     }
 }
 
+/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests
+/// (`--include-ignored` or `--ignored`) and an adapter must exist.
 #[test]
-fn cpu_and_gpu_generators_agree() {
-    if !gpu_available("cpu_and_gpu_generators_agree") {
+fn gpu_tests_run_when_required() {
+    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
         return;
     }
+    let args: Vec<String> = std::env::args().collect();
+    assert!(
+        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
+        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
+    );
+    require_gpu("gpu_tests_run_when_required");
+}
+
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn cpu_and_gpu_generators_agree() {
+    require_gpu("cpu_and_gpu_generators_agree");
     let audio = hello();
     let input = AudioInput::Path(&audio);
     for (kind, steps) in [(SamplerKind::Ddim { eta: 0.5 }, 10), (SamplerKind::Ddpm, 20)] {
@@ -62,13 +75,18 @@ fn cpu_and_gpu_generators_agree() {
         );
         let gpu = gpu_gen.generate(&input, &opts).unwrap();
         assert_eq!(cpu.data.dim(), (2, 47, 129)); // 1.58 s of audio at 30 fps, two samples
-        // SPEC §9: GPU vs CPU full sample, NMSE ≤ 1e-6.
+        let name = format!("{kind:?} K={steps} GPU vs CPU motion");
+        let d = diff(gpu.data.as_slice().unwrap(), cpu.data.as_slice().unwrap());
+        eprintln!(
+            "{name}: nmse {:.2e}, rel L2 {:.2e}, max abs {:.2e}",
+            d.nmse, d.rel_l2, d.max_abs
+        );
         assert_nmse(
-            &format!("{kind:?} K={steps} GPU vs CPU motion"),
+            &name,
             gpu.data.as_slice().unwrap(),
             cpu.data.as_slice().unwrap(),
             &[2, 47, 129],
-            1e-6,
+            GPU_VS_CPU_NMSE,
         );
     }
 }

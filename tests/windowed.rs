@@ -343,12 +343,11 @@ fn peak_memory_is_flat_in_audio_length_one_minute_vs_one_hour() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn windowed_generation_on_the_gpu_matches_the_cpu() {
     // Inpainting writes the pinned frames into the GPU's sample buffer every step; the seams
     // and the crossfade must come out as on the CPU.
-    if !super::gpu_available("windowed_generation_on_the_gpu_matches_the_cpu") {
-        return;
-    }
+    super::require_gpu("windowed_generation_on_the_gpu_matches_the_cpu");
     let audio = speech(4.0); // 120 frames: 3 windows of 64 with 16 shared
     let input = AudioInput::Samples {
         samples: &audio,
@@ -372,19 +371,20 @@ fn windowed_generation_on_the_gpu_matches_the_cpu() {
         .generate(&input, &opts)
         .unwrap();
     assert_eq!(cpu.data.dim(), (2, 120, 129));
-    // SPEC §9: GPU vs CPU full sample, NMSE ≤ 1e-6.
+    // NMSE ≤ 1e-11, as the single-window facade test (a tanh GELU on the GPU gives ~1e-8).
     s2m::core::testing::assert_nmse(
         "windowed GPU vs CPU motion",
         gpu.data.as_slice().unwrap(),
         cpu.data.as_slice().unwrap(),
         &[2, 120, 129],
-        1e-6,
+        1e-11,
     );
 }
 
-#[test]
-fn overflow_in_the_sampling_loop_is_an_error_naming_the_step_on_cpu_and_gpu() {
-    // A guidance scale of 1e38 overflows f32 at the first step: never a file of NaNs.
+/// A guidance scale of 1e38 overflows f32 in the loop: an error naming the step, never a file
+/// of NaNs. ddim4 keeps steps 0, 250, 500, 750; the loop starts at 750, where x0 is still
+/// finite (about 1e38), and the update of the next step overflows.
+fn assert_overflow_names_the_step(device: Device) {
     let audio = speech(1.0);
     let input = AudioInput::Samples {
         samples: &audio,
@@ -394,22 +394,23 @@ fn overflow_in_the_sampling_loop_is_an_error_naming_the_step_on_cpu_and_gpu() {
         guidance: Some(1e38),
         ..ddim(4)
     };
-    let mut devices = vec![Device::Cpu];
-    if super::gpu_available("overflow_in_the_sampling_loop_is_an_error_naming_the_step_on_cpu_and_gpu") {
-        devices.push(Device::Gpu);
-    }
-    // ddim4 keeps steps 0, 250, 500, 750; the loop starts at 750, where x0 is still finite
-    // (about 1e38), and the update of the next step overflows.
-    for device in devices {
-        let e = Generator::new(tiny(), device)
-            .unwrap()
-            .generate(&input, &opts)
-            .expect_err("must overflow");
-        let msg = e.to_string();
-        assert!(
-            matches!(e, s2m::Error::Core(CoreError::NonFinite(_))),
-            "{device:?}: {msg}"
-        );
-        assert!(msg.contains("overflowed at step t = 500"), "{device:?}: {msg}");
-    }
+    let e = Generator::new(tiny(), device)
+        .unwrap()
+        .generate(&input, &opts)
+        .expect_err("must overflow");
+    let msg = e.to_string();
+    assert!(matches!(e, s2m::Error::Core(CoreError::NonFinite(_))), "{device:?}: {msg}");
+    assert!(msg.contains("overflowed at step t = 500"), "{device:?}: {msg}");
+}
+
+#[test]
+fn overflow_in_the_cpu_sampling_loop_is_an_error_naming_the_step() {
+    assert_overflow_names_the_step(Device::Cpu);
+}
+
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn overflow_in_the_gpu_sampling_loop_is_an_error_naming_the_step() {
+    super::require_gpu("overflow_in_the_gpu_sampling_loop_is_an_error_naming_the_step");
+    assert_overflow_names_the_step(Device::Gpu);
 }

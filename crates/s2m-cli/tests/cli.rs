@@ -7,6 +7,11 @@ use ndarray::{Array1, Array3, ArrayD};
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use s2m::core::testing::{Tolerance, assert_close, assert_rel_l2, diff, fixtures_dir};
 
+/// Bar for whole samples through the binary vs the PyTorch reference (rel L2 of the motion):
+/// 5e-6, about 5× the largest measured (9.3e-7, DDIM-10 η = 1 injected; tests/README.md). SPEC
+/// §9's contract, 1e-4, would pass a wrong-but-close step formula.
+const CLI_SAMPLE_REL_L2: f64 = 5e-6;
+
 fn s2m(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_s2m"))
         .args(args)
@@ -210,13 +215,13 @@ fn seeded_generate_from_audio_reproduces_pytorch_end_to_end() {
         assert_eq!(got.shape(), &mshape[..]);
         let d = diff(got.as_slice().unwrap(), &want);
         eprintln!("cli.{run}.motion: rel L2 {:.2e}, max abs {:.2e}", d.rel_l2, d.max_abs);
-        // rel L2 <= 1e-4 (SPEC §9 full-sample bar; the encoder's ~1e-7 difference flows through)
+        // rel L2 <= CLI_SAMPLE_REL_L2 (the encoder's ~1e-7 difference flows through)
         assert_rel_l2(
             &format!("cli.{run}.motion"),
             got.as_slice().unwrap(),
             &want,
             &mshape,
-            1e-4,
+            CLI_SAMPLE_REL_L2,
         );
     }
 }
@@ -227,42 +232,48 @@ fn generate_with_injected_noise_and_prosody_reproduces_pytorch() {
     let wav = dir.path().join("cli.wav");
     // Only the audio's length matters here (the prosody vector is injected).
     write_cli_wave(&wav);
-    let (nshape, noise) = fixture_tensor("samples.safetensors", "ddim10_injected.noise");
-    let (_, prosody) = fixture_tensor("samples.safetensors", "ddim10_injected.prosody");
-    let (mshape, expected) = fixture_tensor("samples.safetensors", "ddim10_injected.motion");
-    let noise_npy = dir.path().join("noise.npy");
-    let prosody_npy = dir.path().join("prosody.npy");
-    Array3::from_shape_vec((nshape[0], nshape[1], nshape[2]), noise)
-        .unwrap()
-        .write_npy(std::fs::File::create(&noise_npy).unwrap())
-        .unwrap();
-    Array1::from_vec(prosody)
-        .write_npy(std::fs::File::create(&prosody_npy).unwrap())
-        .unwrap();
-    let out = dir.path().join("motion.npy");
-    assert_ok(&generate(
-        &wav,
-        &model(),
-        &out,
-        &[
-            ("--sampler", "ddim"),
-            ("--steps", "10"),
-            ("--eta", "0"),
-            ("--noise", p(&noise_npy)),
-            ("--prosody", p(&prosody_npy)),
-            ("--device", "cpu"),
-        ],
-    ));
-    let got = read_npy(&out);
-    assert_eq!(got.shape(), &mshape[..]);
-    // SPEC §9: a DDIM-10 sample matches the original MDM to rel L2 ≤ 1e-4 (measured 3.2e-6).
-    assert_rel_l2(
-        "cli ddim10_injected motion",
-        got.as_slice().unwrap(),
-        &expected,
-        &mshape,
-        1e-4,
-    );
+    // η = 0 checks the injected x_T (z is multiplied by σ = 0); η = 1 the injected z as well,
+    // in the documented order (every step but the last adds σ_j·z_j).
+    for (run, eta) in [("ddim10_injected", "0"), ("ddim10_eta1_injected", "1")] {
+        let (nshape, noise) = fixture_tensor("samples.safetensors", &format!("{run}.noise"));
+        let (_, prosody) = fixture_tensor("samples.safetensors", &format!("{run}.prosody"));
+        let (mshape, expected) = fixture_tensor("samples.safetensors", &format!("{run}.motion"));
+        let noise_npy = dir.path().join(format!("{run}.noise.npy"));
+        let prosody_npy = dir.path().join(format!("{run}.prosody.npy"));
+        Array3::from_shape_vec((nshape[0], nshape[1], nshape[2]), noise)
+            .unwrap()
+            .write_npy(std::fs::File::create(&noise_npy).unwrap())
+            .unwrap();
+        Array1::from_vec(prosody)
+            .write_npy(std::fs::File::create(&prosody_npy).unwrap())
+            .unwrap();
+        let out = dir.path().join(format!("{run}.npy"));
+        assert_ok(&generate(
+            &wav,
+            &model(),
+            &out,
+            &[
+                ("--sampler", "ddim"),
+                ("--steps", "10"),
+                ("--eta", eta),
+                ("--noise", p(&noise_npy)),
+                ("--prosody", p(&prosody_npy)),
+                ("--device", "cpu"),
+            ],
+        ));
+        let got = read_npy(&out);
+        assert_eq!(got.shape(), &mshape[..]);
+        let d = diff(got.as_slice().unwrap(), &expected);
+        eprintln!("cli {run}.motion: rel L2 {:.2e}, max abs {:.2e}", d.rel_l2, d.max_abs);
+        // rel L2 <= CLI_SAMPLE_REL_L2 vs the PyTorch reference sampler with the same noise
+        assert_rel_l2(
+            &format!("cli {run}.motion"),
+            got.as_slice().unwrap(),
+            &expected,
+            &mshape,
+            CLI_SAMPLE_REL_L2,
+        );
+    }
 }
 
 #[test]
@@ -439,15 +450,32 @@ fn eta_without_ddim_is_a_usage_error() {
     assert!(!out.exists());
 }
 
+/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests
+/// (`--include-ignored` or `--ignored`) and an adapter must exist.
 #[test]
+fn gpu_tests_run_when_required() {
+    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
+        return;
+    }
+    let args: Vec<String> = std::env::args().collect();
+    assert!(
+        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
+        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
+    );
+    if let Err(e) = s2m::gpu::GpuContext::new(s2m::gpu::AdapterPolicy::AllowSoftware) {
+        panic!("S2M_REQUIRE_GPU=1 but no GPU adapter: {e}");
+    }
+}
+
+/// GPU vs CPU whole samples through the binary (NMSE of the motion). SPEC §9's contract, 1e-6,
+/// passes a tanh-approximated GELU on the GPU; the paths differ only in f32 summation order.
+const GPU_VS_CPU_NMSE: f64 = 1e-11;
+
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn device_gpu_matches_device_cpu() {
     if let Err(e) = s2m::gpu::GpuContext::new(s2m::gpu::AdapterPolicy::AllowSoftware) {
-        assert!(
-            std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1"),
-            "S2M_REQUIRE_GPU=1 but: {e}"
-        );
-        eprintln!("device_gpu_matches_device_cpu: skipped, no GPU adapter ({e})");
-        return;
+        panic!("no GPU adapter ({e}); GPU tests need one when run");
     }
     let dir = tempfile::tempdir().unwrap();
     let wav = dir.path().join("speech.wav");
@@ -470,13 +498,17 @@ fn device_gpu_matches_device_cpu() {
         outs.push(read_npy(&out));
     }
     assert_eq!(outs[0].shape(), outs[1].shape());
-    // SPEC §9: GPU vs CPU full sample, NMSE ≤ 1e-6.
+    let d = diff(outs[1].as_slice().unwrap(), outs[0].as_slice().unwrap());
+    eprintln!(
+        "s2m generate --device gpu vs cpu: nmse {:.2e}, rel L2 {:.2e}, max abs {:.2e}",
+        d.nmse, d.rel_l2, d.max_abs
+    );
     s2m::core::testing::assert_nmse(
         "s2m generate --device gpu vs cpu",
         outs[1].as_slice().unwrap(),
         outs[0].as_slice().unwrap(),
         outs[0].shape(),
-        1e-6,
+        GPU_VS_CPU_NMSE,
     );
 }
 

@@ -3,9 +3,12 @@
 //! forward against `Mdm::forward`, full guided samples against `CpuSampler`, and the
 //! traffic invariants of the sampling loop.
 //!
-//! GPU tests share one context (software adapters allowed, so lavapipe works) behind a mutex
-//! and print why they skip when no adapter exists — unless `S2M_REQUIRE_GPU=1`, which makes
-//! a missing adapter a failure. Sizes are tiny: lavapipe runs ~1 GFLOP/s.
+//! GPU tests share one context (software adapters allowed, so lavapipe works) behind a mutex.
+//! They are `#[ignore = "needs a GPU adapter …"]`, so a plain `cargo test` lists them as
+//! ignored rather than passing them unrun; `-- --include-ignored` runs them, and then a missing
+//! adapter is a failure. With `S2M_REQUIRE_GPU=1` (CI) the non-ignored
+//! `gpu_tests_run_when_required` also fails when they were not asked for or no adapter exists.
+//! Sizes are tiny: lavapipe runs ~1 GFLOP/s.
 
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
@@ -53,34 +56,161 @@ fn every_shader_validates_with_naga() {
     }
 }
 
+/// `(name, byte offset, WGSL scalar type)` of each field of a `#[repr(C)]` parameter struct,
+/// in declaration order. Each listed type is checked against the field's real type at compile
+/// time; the test checks the list covers the whole struct.
+macro_rules! rust_fields {
+    ($t:ty { $($f:ident: $ty:ident),* $(,)? }) => {{
+        let v = <$t>::default();
+        vec![$({
+            let _: $ty = v.$f;
+            (stringify!($f).to_string(), std::mem::offset_of!($t, $f), stringify!($ty).to_string())
+        }),*]
+    }};
+}
+
+type Fields = Vec<(String, usize, String)>;
+
+/// The members of WGSL struct `name` in `src` as naga lays them out: `(name, offset, type)`,
+/// and the struct's size.
+fn wgsl_fields(file: &str, src: &str, name: &str) -> (Fields, usize) {
+    use wgpu::naga;
+    let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{file}: {}", e.emit_to_string(src)));
+    let mut layouter = naga::proc::Layouter::default();
+    layouter.update(module.to_ctx()).unwrap();
+    let (h, ty) = module
+        .types
+        .iter()
+        .find(|(_, t)| t.name.as_deref() == Some(name))
+        .unwrap_or_else(|| panic!("{file}: no struct {name}"));
+    let naga::TypeInner::Struct { members, .. } = &ty.inner else {
+        panic!("{file}: {name} is not a struct")
+    };
+    let fields = members
+        .iter()
+        .map(|m| {
+            let ty = match module.types[m.ty].inner {
+                naga::TypeInner::Scalar(naga::Scalar { kind, width: 4 }) => match kind {
+                    naga::ScalarKind::Uint => "u32",
+                    naga::ScalarKind::Sint => "i32",
+                    naga::ScalarKind::Float => "f32",
+                    k => panic!("{file}: {name}: unexpected scalar kind {k:?}"),
+                },
+                ref other => panic!("{file}: {name}: member type {other:?} is not a 4-byte scalar"),
+            };
+            (m.name.clone().unwrap_or_default(), m.offset as usize, ty.to_string())
+        })
+        .collect();
+    (fields, layouter[h].size as usize)
+}
+
+/// Every uniform parameter struct: the same fields, in the same order, at the same byte offsets
+/// with the same scalar types in Rust (`#[repr(C)]`) and in WGSL (naga's layout), and the same
+/// size. (A size check alone passes two swapped fields.)
 #[test]
 fn parameter_structs_match_wgsl_layout() {
     use s2m_gpu::kernels::*;
-    use wgpu::naga;
-    let cases: &[(&shaders::Shader, &str, usize)] = &[
-        (&shaders::MATMUL, "MatmulParams", size_of::<MatmulParams>()),
-        (&shaders::ATTENTION, "AttentionParams", size_of::<AttentionParams>()),
-        (&shaders::LAYERNORM, "LayerNormParams", size_of::<LayerNormParams>()),
-        (&shaders::EMBED, "EmbedParams", size_of::<EmbedParams>()),
-        (&shaders::STEP, "StepParams", size_of::<StepParams>()),
+    let cases: Vec<(&shaders::Shader, &str, Fields, usize)> = vec![
+        (
+            &shaders::MATMUL,
+            "MatmulParams",
+            rust_fields!(MatmulParams {
+                m: u32,
+                n: u32,
+                k: u32,
+                _pad: u32
+            }),
+            size_of::<MatmulParams>(),
+        ),
+        (
+            &shaders::ATTENTION,
+            "AttentionParams",
+            rust_fields!(AttentionParams {
+                seqs: u32,
+                len: u32,
+                heads: u32,
+                head_dim: u32,
+                scale: f32,
+                _pad0: u32,
+                _pad1: u32,
+                _pad2: u32,
+            }),
+            size_of::<AttentionParams>(),
+        ),
+        (
+            &shaders::LAYERNORM,
+            "LayerNormParams",
+            rust_fields!(LayerNormParams {
+                rows: u32,
+                d: u32,
+                eps: f32,
+                _pad: u32
+            }),
+            size_of::<LayerNormParams>(),
+        ),
+        (
+            &shaders::EMBED,
+            "EmbedParams",
+            rust_fields!(EmbedParams {
+                seqs: u32,
+                batch: u32,
+                frames: u32,
+                d: u32
+            }),
+            size_of::<EmbedParams>(),
+        ),
+        (
+            &shaders::STEP,
+            "StepParams",
+            rust_fields!(StepParams {
+                kind: u32,
+                guided: u32,
+                batch: u32,
+                frames: u32,
+                dim: u32,
+                guidance: f32,
+                c0: f32,
+                c1: f32,
+                c2: f32,
+                c3: f32,
+                c4: f32,
+                step: u32,
+            }),
+            size_of::<StepParams>(),
+        ),
         (
             &shaders::ACTIVATIONS,
             "ElementwiseParams",
+            rust_fields!(ElementwiseParams {
+                len: u32,
+                _pad0: u32,
+                _pad1: u32,
+                _pad2: u32
+            }),
             size_of::<ElementwiseParams>(),
         ),
-        (&shaders::PEAK, "PeakParams", size_of::<PeakParams>()),
+        (
+            &shaders::PEAK,
+            "PeakParams",
+            rust_fields!(PeakParams {
+                iters: u32,
+                _pad0: u32,
+                _pad1: u32,
+                _pad2: u32
+            }),
+            size_of::<PeakParams>(),
+        ),
     ];
-    for (shader, name, rust) in cases {
-        let module = naga::front::wgsl::parse_str(&shader.source()).unwrap();
-        let mut layouter = naga::proc::Layouter::default();
-        layouter.update(module.to_ctx()).unwrap();
-        let (h, _) = module
-            .types
-            .iter()
-            .find(|(_, t)| t.name.as_deref() == Some(name))
-            .unwrap_or_else(|| panic!("{name}"));
-        assert_eq!(layouter[h].size as usize, *rust, "{name}: WGSL size vs Rust size_of");
-        assert_eq!(rust % 16, 0, "{name}: uniform structs are padded to 16 bytes");
+    for (shader, name, rust, rust_size) in cases {
+        // the list names every Rust field: 4-byte fields, no gap, to the end of the struct
+        assert_eq!(4 * rust.len(), rust_size, "{name}: the test lists every Rust field");
+        let (wgsl, wgsl_size) = wgsl_fields(shader.file, &shader.source(), name);
+        assert_eq!(
+            wgsl, rust,
+            "{name}: WGSL (left) vs Rust (right) fields as (name, offset, type)"
+        );
+        assert_eq!(wgsl_size, rust_size, "{name}: WGSL size vs Rust size_of");
+        assert_eq!(rust_size % 16, 0, "{name}: uniform structs are padded to 16 bytes");
     }
 }
 
@@ -89,8 +219,10 @@ fn parameter_structs_match_wgsl_layout() {
 static GPU: OnceLock<Result<Arc<GpuContext>, String>> = OnceLock::new();
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// The shared context and the serialisation guard, or None (printed) when no adapter exists.
-fn gpu(test: &str) -> Option<(MutexGuard<'static, ()>, Arc<GpuContext>)> {
+/// The shared context and the serialisation guard. The GPU tests are `#[ignore]`d (a run
+/// without an adapter shows them as ignored, not as passed); run with `--include-ignored`, a
+/// missing adapter fails them.
+fn gpu(test: &str) -> (MutexGuard<'static, ()>, Arc<GpuContext>) {
     let _ = env_logger::builder().is_test(true).try_init();
     let guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let ctx = GPU.get_or_init(|| {
@@ -99,14 +231,25 @@ fn gpu(test: &str) -> Option<(MutexGuard<'static, ()>, Arc<GpuContext>)> {
             .map_err(|e| e.to_string())
     });
     match ctx {
-        Ok(c) => Some((guard, Arc::clone(c))),
-        Err(e) if std::env::var("S2M_REQUIRE_GPU").as_deref() == Ok("1") => {
-            panic!("{test}: S2M_REQUIRE_GPU=1 but no GPU adapter: {e}")
-        }
-        Err(e) => {
-            eprintln!("skipping {test}: no GPU adapter ({e})");
-            None
-        }
+        Ok(c) => (guard, Arc::clone(c)),
+        Err(e) => panic!("{test}: no GPU adapter ({e}); GPU tests need one when run"),
+    }
+}
+
+/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests
+/// (`--include-ignored` or `--ignored`) and an adapter must exist.
+#[test]
+fn gpu_tests_run_when_required() {
+    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
+        return;
+    }
+    let args: Vec<String> = std::env::args().collect();
+    assert!(
+        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
+        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
+    );
+    if let Err(e) = GpuContext::new(AdapterPolicy::AllowSoftware) {
+        panic!("S2M_REQUIRE_GPU=1 but no GPU adapter: {e}");
     }
 }
 
@@ -163,10 +306,9 @@ fn flat<D: ndarray::Dimension>(a: &ndarray::Array<f32, D>) -> Vec<f32> {
 // ---------------------------------------------------------------- kernels
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn matmul_matches_linear_on_ragged_shapes() {
-    let Some((_g, ctx)) = gpu("matmul_matches_linear_on_ragged_shapes") else {
-        return;
-    };
+    let (_g, ctx) = gpu("matmul_matches_linear_on_ragged_shapes");
     let mut r = Rng::new(1);
     // (m, in, out): single elements, shapes below / above / not multiples of the 64×64×16 tile;
     // in % 4 == 0 takes the vec4-x variant (16, 32, 20: a partial last k slab), the rest the
@@ -191,10 +333,9 @@ fn matmul_matches_linear_on_ragged_shapes() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn matmul_epilogues_match_cpu_activations() {
-    let Some((_g, ctx)) = gpu("matmul_epilogues_match_cpu_activations") else {
-        return;
-    };
+    let (_g, ctx) = gpu("matmul_epilogues_match_cpu_activations");
     let mut r = Rng::new(2);
     let (m, k, n) = (37, 24, 70);
     let x = r.a2(m, k, 1.5);
@@ -209,10 +350,9 @@ fn matmul_epilogues_match_cpu_activations() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn erf_and_gelu_match_libm() {
-    let Some((_g, ctx)) = gpu("erf_and_gelu_match_libm") else {
-        return;
-    };
+    let (_g, ctx) = gpu("erf_and_gelu_match_libm");
     let xs: Vec<f32> = (0..=24_000).map(|i| -12.0 + i as f32 * 1e-3).collect();
     let erf = s2m_gpu::ops::elementwise(&ctx, Kernel::Erf, &xs).unwrap();
     let want: Vec<f32> = xs.iter().map(|&x| libm::erf(x as f64) as f32).collect();
@@ -250,10 +390,9 @@ fn erf_and_gelu_match_libm() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn attention_matches_cpu_for_ragged_lengths() {
-    let Some((_g, ctx)) = gpu("attention_matches_cpu_for_ragged_lengths") else {
-        return;
-    };
+    let (_g, ctx) = gpu("attention_matches_cpu_for_ragged_lengths");
     let mut r = Rng::new(3);
     // (seqs, len, heads, head_dim): lengths below, at and above the 64-key chunk (the resident
     // kernel), and two above ATTENTION_MAX_RESIDENT = 2048 (the online kernel: a partial last
@@ -285,10 +424,9 @@ fn attention_matches_cpu_for_ragged_lengths() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn layer_norm_residual_matches_cpu() {
-    let Some((_g, ctx)) = gpu("layer_norm_residual_matches_cpu") else {
-        return;
-    };
+    let (_g, ctx) = gpu("layer_norm_residual_matches_cpu");
     let mut r = Rng::new(4);
     for &(rows, d) in &[(1, 1), (3, 7), (50, 32), (9, 200), (2, 512)] {
         let a = r.a2(rows, d, 2.0).mapv(|v| v + 3.0); // offset mean: tests the two-pass variance
@@ -304,10 +442,9 @@ fn layer_norm_residual_matches_cpu() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn step_kernel_mirrors_core_step() {
-    let Some((_g, ctx)) = gpu("step_kernel_mirrors_core_step") else {
-        return;
-    };
+    let (_g, ctx) = gpu("step_kernel_mirrors_core_step");
     let mut r = Rng::new(5);
     let (batch, frames, dim) = (2usize, 5usize, 129usize);
     let per = frames * dim;
@@ -357,10 +494,9 @@ fn step_kernel_mirrors_core_step() {
 // ---------------------------------------------------------------- denoiser and samples
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn denoiser_forward_matches_mdm() {
-    let Some((_g, ctx)) = gpu("denoiser_forward_matches_mdm") else {
-        return;
-    };
+    let (_g, ctx) = gpu("denoiser_forward_matches_mdm");
     // (d, heads, layers, ff, E, batch, frames): ragged everything; 70 frames = 71 keys (> 64);
     // d 128 with ONE head of 128 and 300 frames (the paper's 10 s window): the widest head and
     // the longest key loop the kernels see, at a size lavapipe runs in about a second.
@@ -439,10 +575,9 @@ fn compare_samples(ctx: &Arc<GpuContext>, mdm: &Mdm, frames: usize, cases: &[Sam
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn guided_samples_match_cpu_sampler() {
-    let Some((_g, ctx)) = gpu("guided_samples_match_cpu_sampler") else {
-        return;
-    };
+    let (_g, ctx) = gpu("guided_samples_match_cpu_sampler");
     let mdm = random_mdm(denoiser_config(32, 2, 2, 64, 16), 7);
     let cases = [
         SampleCase {
@@ -471,10 +606,9 @@ fn guided_samples_match_cpu_sampler() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn sampling_loop_traffic_invariants() {
-    let Some((_g, ctx)) = gpu("sampling_loop_traffic_invariants") else {
-        return;
-    };
+    let (_g, ctx) = gpu("sampling_loop_traffic_invariants");
     let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 8);
     let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
     let sched = schedule("ddim10");
@@ -488,13 +622,17 @@ fn sampling_loop_traffic_invariants() {
         assert_eq!(x.shape(), &[batch, frames, 129]);
         s.last_stats()
     };
+    // ARCHITECTURE "GPU sampling loop": exactly one submit per step, nothing read back until
+    // the single final readback. (Equalities: zero submits, a step folded into another or a
+    // step's work never submitted must fail.)
     let st = run(2, 12);
-    assert_eq!(st.steps, 10);
-    assert!(st.max_submits_per_step <= 1, "{st:?}");
-    assert!(st.submits <= st.steps as u64, "{st:?}");
+    assert_eq!(st.steps, 10, "{st:?}");
+    assert_eq!(st.submits, st.steps as u64, "one submit per step: {st:?}");
+    assert_eq!(st.max_submits_per_step, 1, "{st:?}");
     assert_eq!(st.bytes_read_back_in_loop, 0, "{st:?}");
     assert_eq!(st.readbacks, 1, "{st:?}");
-    assert_eq!(st.bytes_read_back, (2 * 12 * 129 * 4) as u64, "{st:?}");
+    // The sample and the step kernel's overflow slot (step.wgsl), in that one readback.
+    assert_eq!(st.bytes_read_back, (2 * 12 * 129 * 4 + 4) as u64, "{st:?}");
     assert!(st.allocated);
     // same shape, and a smaller one: no re-allocation; a larger one: re-allocation
     assert!(!run(2, 12).allocated);
@@ -518,10 +656,9 @@ fn sampling_loop_traffic_invariants() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn smaller_then_larger_requests_stay_correct() {
-    let Some((_g, ctx)) = gpu("smaller_then_larger_requests_stay_correct") else {
-        return;
-    };
+    let (_g, ctx) = gpu("smaller_then_larger_requests_stay_correct");
     let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 11);
     let mut gpu_s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
     let sched = schedule("ddim10");
@@ -536,10 +673,9 @@ fn smaller_then_larger_requests_stay_correct() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn bad_requests_are_errors_not_panics() {
-    let Some((_g, ctx)) = gpu("bad_requests_are_errors_not_panics") else {
-        return;
-    };
+    let (_g, ctx) = gpu("bad_requests_are_errors_not_panics");
     let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 12);
     let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
     let sched = schedule("ddim10");
@@ -569,24 +705,16 @@ fn bad_requests_are_errors_not_panics() {
 // ---------------------------------------------------------------- golden fixtures
 
 #[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
 fn fixture_model_forward_matches_golden_and_cpu() {
     let model = fixtures_dir().join("model_tiny.safetensors");
     let golden = fixtures_dir().join("denoiser.safetensors");
-    if !model.exists() || !golden.exists() {
-        eprintln!(
-            "skipping fixture_model_forward_matches_golden_and_cpu: {} or {} missing",
-            model.display(),
-            golden.display()
-        );
-        return;
-    }
-    let Some((_g, ctx)) = gpu("fixture_model_forward_matches_golden_and_cpu") else {
-        return;
-    };
-    let file = s2m_core::weights::WeightsFile::open(&model).unwrap();
+    // A missing fixture is a failure, not a skip.
+    let file = s2m_core::weights::WeightsFile::open(&model).unwrap_or_else(|e| panic!("fixture: {e}"));
+    let g = s2m_core::weights::WeightsFile::open(&golden).unwrap_or_else(|e| panic!("fixture: {e}"));
+    let (_g, ctx) = gpu("fixture_model_forward_matches_golden_and_cpu");
     let cfg = s2m_core::config::ModelConfig::from_weights(&file).unwrap();
     let mdm = Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap();
-    let g = s2m_core::weights::WeightsFile::open(&golden).unwrap();
     let root = g.root();
     let x_t = root.get_any("x_t").unwrap();
     let n = x_t.shape()[0];

@@ -28,8 +28,16 @@ NOISE_SEED = 1234
 RUN_SEEDS = {"ddpm1000": 7, "ddim50_eta0": 8, "ddim50_eta0.5": 9, "ddpm50": 10}
 DDPM50_PROSODY_SEED = 43  # own torch.Generator, so the earlier runs' prosody draws are unchanged
 INJECTED_SEED = 2024  # torch.Generator seed for ddim10_injected.noise
+# ddim10_eta1_injected (DDIM η = 1, injected noise): own generators for its noise and prosody,
+# drawn after every other run, so adding it left the earlier keys unchanged.
+ETA1_NOISE_SEED = 2025
+ETA1_PROSODY_SEED = 44
 CLI_SEED = 42
 DENOISER_T = 417
+# denoiser.safetensors `pe_table`: every row a timestep embedding reads (t = 0..999, which also
+# covers every sequence position of a window up to 999 frames), then every 100th row to max_len.
+PE_TABLE_DENSE = 1000
+PE_TABLE_STRIDE = 100
 RESAMPLE_RATES = (8000, 22050, 44100, 48000)
 MODEL_COMMAND = "python -m s2m_export export --random --preset tiny --seed 0 --date " + FIXTURE_DATE
 
@@ -193,6 +201,11 @@ def make_denoiser(model: S2MModel) -> dict[str, Tensor]:
             out[f"{name}.layers.{i}"] = caps[name][f"layers.{i}"][0]
         out[f"{name}.x0"] = caps[name]["x0"][0]
     out["cfg.x0"] = cfg_x0
+    max_len = den.cfg.max_len
+    rows = sorted(set(range(min(PE_TABLE_DENSE, max_len)))
+                  | set(range(PE_TABLE_DENSE, max_len, PE_TABLE_STRIDE)) | {max_len - 1})
+    out["pe_table.rows"] = torch.tensor(rows, dtype=torch.int64)
+    out["pe_table"] = den.pe[rows]
     return out
 
 
@@ -277,6 +290,16 @@ def make_samples(model: S2MModel) -> dict[str, Tensor]:
     pg = torch.Generator().manual_seed(DDPM50_PROSODY_SEED)
     for run, (spacing, sampler, eta) in LATE_RUNS.items():
         seeded_run(run, spacing, sampler, eta, _unit(pg, e))
+    # DDIM η = 1 with injected noise: σ_j > 0 on every step but the last, so each z_j enters x
+    # (ddim10_injected runs η = 0, where z is multiplied by σ = 0 and only x_T matters).
+    ig1 = torch.Generator().manual_seed(ETA1_NOISE_SEED)
+    inj1 = torch.randn(11, N_FRAMES, dim, generator=ig1)
+    prosody = _unit(torch.Generator().manual_seed(ETA1_PROSODY_SEED), e)
+    x0 = run_sampler(model, prosody, inj1, "ddim10", "ddim", 1.0)
+    out["ddim10_eta1_injected.noise"] = inj1
+    out["ddim10_eta1_injected.prosody"] = prosody
+    out["ddim10_eta1_injected.x0"] = x0
+    out["ddim10_eta1_injected.motion"] = x0 * model.motion_std + model.motion_mean
     return out
 
 

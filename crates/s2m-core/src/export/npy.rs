@@ -87,6 +87,40 @@ pub(crate) fn str_scalar(s: &str) -> Result<Vec<u8>> {
     Ok(out)
 }
 
+/// Largest `.npy` input [`read_f32`] accepts: 1 GiB.
+pub const MAX_NPY_BYTES: usize = 1 << 30;
+
+/// Parse a float32 `.npy` file held in memory (`name` for error messages): any shape, C or
+/// Fortran order. The header's shape is checked against the bytes actually present before the
+/// array is allocated, so a corrupt header cannot ask for terabytes. Errors are
+/// [`Error::InvalidArgument`] naming `name`.
+pub fn read_f32(bytes: &[u8], name: &str) -> Result<ndarray::ArrayD<f32>> {
+    use ndarray_npy::ReadNpyExt;
+    let bad = |why: String| Error::InvalidArgument(format!("{name}: {why}"));
+    if bytes.len() > MAX_NPY_BYTES {
+        return Err(bad(format!(
+            "{} bytes is larger than the {MAX_NPY_BYTES} bytes accepted for a .npy input",
+            bytes.len()
+        )));
+    }
+    let mut rest = bytes;
+    let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
+        .map_err(|e| bad(format!("not a float32 .npy array ({e})")))?;
+    let fits = header
+        .shape
+        .iter()
+        .try_fold(4usize, |acc, &d| acc.checked_mul(d))
+        .is_some_and(|n| n <= rest.len());
+    if !fits {
+        return Err(bad(format!(
+            "the .npy header claims shape {:?} (float32) but the file holds only {} data bytes (truncated or corrupt)",
+            header.shape,
+            rest.len()
+        )));
+    }
+    ndarray::ArrayD::<f32>::read_npy(bytes).map_err(|e| bad(format!("not a float32 .npy array ({e})")))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -132,36 +166,3 @@ mod tests {
     }
 }
 
-/// Largest `.npy` input [`read_f32`] accepts: 1 GiB.
-pub const MAX_NPY_BYTES: usize = 1 << 30;
-
-/// Parse a float32 `.npy` file held in memory (`name` for error messages): any shape, C or
-/// Fortran order. The header's shape is checked against the bytes actually present before the
-/// array is allocated, so a corrupt header cannot ask for terabytes. Errors are
-/// [`Error::InvalidArgument`] naming `name`.
-pub fn read_f32(bytes: &[u8], name: &str) -> Result<ndarray::ArrayD<f32>> {
-    use ndarray_npy::ReadNpyExt;
-    let bad = |why: String| Error::InvalidArgument(format!("{name}: {why}"));
-    if bytes.len() > MAX_NPY_BYTES {
-        return Err(bad(format!(
-            "{} bytes is larger than the {MAX_NPY_BYTES} bytes accepted for a .npy input",
-            bytes.len()
-        )));
-    }
-    let mut rest = bytes;
-    let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
-        .map_err(|e| bad(format!("not a float32 .npy array ({e})")))?;
-    let fits = header
-        .shape
-        .iter()
-        .try_fold(4usize, |acc, &d| acc.checked_mul(d))
-        .is_some_and(|n| n <= rest.len());
-    if !fits {
-        return Err(bad(format!(
-            "the .npy header claims shape {:?} (float32) but the file holds only {} data bytes (truncated or corrupt)",
-            header.shape,
-            rest.len()
-        )));
-    }
-    ndarray::ArrayD::<f32>::read_npy(bytes).map_err(|e| bad(format!("not a float32 .npy array ({e})")))
-}

@@ -207,19 +207,15 @@ fn fbank_matches_torchaudio_float32() {
         } else {
             // The float32 reference is itself outside the SPEC §9 float32 bar of its own float64
             // path (the chirp: a pure tone leaves bands ~1e-12 of the peak power, below float32
-            // FFT rounding noise), so it cannot be an oracle at that bar. Instead require that we
-            // are, cell by cell, no farther from it than torchaudio's float64 path is, + 1e-5
-            // (the float64 bar).
-            for (i, ((&g, &w), &e)) in got.iter().zip(&want).zip(&exact).enumerate() {
-                let ours = (f64::from(g) - f64::from(w)).abs();
-                let theirs = (e - f64::from(w)).abs();
-                assert!(
-                    ours <= theirs + 1e-5,
-                    "{case} [{}, {}]: |ours - f32 ref| {ours:e} > |f64 ref - f32 ref| {theirs:e} + 1e-5",
-                    i / 80,
-                    i % 80
-                );
-            }
+            // FFT rounding noise), so it cannot be an oracle at that bar, and nothing is compared
+            // against it here. (A fallback "no farther from it than torchaudio's float64 output,
+            // + 1e-5" used to stand here; it follows from `fbank_matches_torchaudio_float64`'s
+            // 1e-5 by the triangle inequality, so it could not fail on its own.) The chirp is
+            // held by the float64 test; any other case landing here is a failure.
+            assert_eq!(
+                case, "chirp",
+                "{case}: torchaudio's float32 fbank is {ref_max:e} (max) / {ref_mean:e} (mean) from its float64 path"
+            );
         }
     }
 }

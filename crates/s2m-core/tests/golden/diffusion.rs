@@ -129,29 +129,46 @@ fn tiny() -> (Mdm, ModelConfig) {
     (mdm, cfg)
 }
 
-/// Run one fixture sample and compare its x0 (and motion) with the reference.
-fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
+/// How a test feeds a fixture's injected noise `[K+1, N, 129]` to the sampler.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Injected {
+    /// The portable generator's noise for `{run}.seed`.
+    No,
+    /// `{run}.noise` as stored: x_T, then z in loop order.
+    AsStored,
+    /// x_T as stored, the K z arrays in reverse order (a planted sampler bug).
+    ZReversed,
+    /// x_T as stored, every z zero (a planted sampler bug: z dropped).
+    ZZero,
+}
+
+/// Run one fixture sample; returns its x0 (flat) and the fixture's shape `[N, 129]`.
+fn run_sample(run: &str, spacing: &Spacing, kind: SamplerKind, injected: Injected) -> (Vec<f32>, Vec<usize>) {
     let (mdm, cfg) = tiny();
-    let model = fixture("model_tiny.safetensors");
     let f = fixture("samples.safetensors");
-    let (shape, want_x0) = f32s(&f, &format!("{run}.x0"));
+    let (shape, _) = f32s(&f, &format!("{run}.x0"));
     let (frames, dim) = (shape[0], shape[1]);
     let (_, prosody) = f32s(&f, &format!("{run}.prosody"));
     let prosody = Array2::from_shape_vec((1, prosody.len()), prosody).unwrap();
-    let schedule = SpacedSchedule::new(cfg.diffusion.steps, &spacing).unwrap();
-    let noise = if injected {
+    let schedule = SpacedSchedule::new(cfg.diffusion.steps, spacing).unwrap();
+    let noise = if injected == Injected::No {
+        Noise::from_seed(i64s(&f, &format!("{run}.seed"))[0] as u64)
+    } else {
         let (nshape, v) = f32s(&f, &format!("{run}.noise"));
         assert_eq!(nshape, [schedule.len() + 1, frames, dim], "{run}.noise shape");
         let all = Array3::from_shape_vec((schedule.len() + 1, frames, dim), v).unwrap();
         let x_t = all.index_axis(Axis(0), 0).to_owned().insert_axis(Axis(0));
-        let z: Array4<f32> = all.slice(ndarray::s![1.., .., ..]).to_owned().insert_axis(Axis(0));
+        let mut z: Array4<f32> = all.slice(ndarray::s![1.., .., ..]).to_owned().insert_axis(Axis(0));
+        match injected {
+            Injected::ZReversed => z.invert_axis(Axis(1)),
+            Injected::ZZero => z.fill(0.0),
+            _ => {}
+        }
         Noise {
             seed: 0,
             x_t: Some(x_t),
             z: Some(z),
         }
-    } else {
-        Noise::from_seed(i64s(&f, &format!("{run}.seed"))[0] as u64)
     };
     let req = SampleRequest {
         prosody: prosody.view(),
@@ -166,7 +183,16 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
     let x0 = CpuSampler::new(&mdm)
         .sample(&req)
         .unwrap_or_else(|e| panic!("{run}: {e}"));
-    let ours: Vec<f32> = x0.iter().copied().collect();
+    (x0.iter().copied().collect(), shape)
+}
+
+/// Run one fixture sample and compare its x0 (and motion) with the reference.
+fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: Injected) {
+    let model = fixture("model_tiny.safetensors");
+    let f = fixture("samples.safetensors");
+    let (ours, shape) = run_sample(run, &spacing, kind, injected);
+    let (_, want_x0) = f32s(&f, &format!("{run}.x0"));
+    let dim = shape[1];
     let d = diff(&ours, &want_x0);
     eprintln!(
         "{run}: x0 rel L2 {:e}, max abs {:e} (flat {})",
@@ -180,7 +206,7 @@ fn check_run(run: &str, spacing: Spacing, kind: SamplerKind, injected: bool) {
 
     let mean = model.root().get1("motion_mean", dim).unwrap();
     let std = model.root().get1("motion_std", dim).unwrap();
-    let motion: Vec<f32> = x0
+    let motion: Vec<f32> = ours
         .iter()
         .enumerate()
         .map(|(i, &v)| v * std[i % dim] + mean[i % dim])
@@ -196,12 +222,17 @@ const SAMPLE_REL_L2: f64 = 1e-5;
 
 #[test]
 fn sample_ddpm1000() {
-    check_run("ddpm1000", Spacing::full(1000), SamplerKind::Ddpm, false);
+    check_run("ddpm1000", Spacing::full(1000), SamplerKind::Ddpm, Injected::No);
 }
 
 #[test]
 fn sample_ddim50_eta0() {
-    check_run("ddim50_eta0", Spacing::Ddim(50), SamplerKind::Ddim { eta: 0.0 }, false);
+    check_run(
+        "ddim50_eta0",
+        Spacing::Ddim(50),
+        SamplerKind::Ddim { eta: 0.0 },
+        Injected::No,
+    );
 }
 
 #[test]
@@ -210,22 +241,42 @@ fn sample_ddim50_eta05() {
         "ddim50_eta0.5",
         Spacing::Ddim(50),
         SamplerKind::Ddim { eta: 0.5 },
-        false,
+        Injected::No,
     );
 }
 
+/// η = 0: z is multiplied by σ = 0, so this checks the injected x_T only.
 #[test]
 fn sample_ddim10_injected() {
     check_run(
         "ddim10_injected",
         Spacing::Ddim(10),
         SamplerKind::Ddim { eta: 0.0 },
-        true,
+        Injected::AsStored,
     );
+}
+
+/// η = 1 with injected x_T and z: every step but the last adds σ_j·z_j, so the z order counts.
+#[test]
+fn sample_ddim10_eta1_injected() {
+    let (run, kind) = ("ddim10_eta1_injected", SamplerKind::Ddim { eta: 1.0 });
+    check_run(run, Spacing::Ddim(10), kind, Injected::AsStored);
+    // The comparison can fail: the sampler bugs "z consumed in reverse order" and "z dropped"
+    // land far outside the bar (measured rel L2 of x0 vs PyTorch printed below).
+    let want = f32s(&fixture("samples.safetensors"), &format!("{run}.x0")).1;
+    for bug in [Injected::ZReversed, Injected::ZZero] {
+        let (x0, _) = run_sample(run, &Spacing::Ddim(10), kind, bug);
+        let r = diff(&x0, &want).rel_l2;
+        eprintln!("{run} with {bug:?}: x0 rel L2 {r:e}");
+        assert!(
+            r > 1e3 * SAMPLE_REL_L2,
+            "{run}: {bug:?} gives rel L2 {r:e}, within 1000× the bar"
+        );
+    }
 }
 
 #[test]
 fn sample_ddpm50() {
     // DDPM respaced by one section of 50 (SPEC §9 lists DDPM-50).
-    check_run("ddpm50", Spacing::Sections(vec![50]), SamplerKind::Ddpm, false);
+    check_run("ddpm50", Spacing::Sections(vec![50]), SamplerKind::Ddpm, Injected::No);
 }

@@ -86,8 +86,22 @@ fn ecapa_intermediates_match_pytorch() {
             check_f64(&key, trace_value(&tr, k), &fx, &f64_key);
             check(&key, trace_value(&tr, k), &fx, &key);
         }
+        // The untraced path (what inference runs) against both references, not against the
+        // traced call (the two share one body, so comparing them would compare it with itself).
         let plain = enc.forward(input.view()).expect("forward");
-        assert_eq!(plain, tr.embedding, "forward and forward_traced agree bit for bit");
+        let plain = plain.as_slice().expect("standard layout");
+        check_f64(
+            &format!("{clip}.embedding (forward)"),
+            plain,
+            &fx,
+            &format!("{clip}_f64.embedding"),
+        );
+        check(
+            &format!("{clip}.embedding (forward)"),
+            plain,
+            &fx,
+            &format!("{clip}.embedding"),
+        );
     }
 }
 
@@ -115,12 +129,18 @@ fn ecapa_from_reference_fbank_matches_pytorch() {
     );
     let norm: f32 = e.iter().map(|v| v * v).sum::<f32>().sqrt();
     assert!((norm - 1.0).abs() < 1e-6, "embedding is L2-normalised: ‖e‖ = {norm}");
-    let _ = fx
+    // One vector of the configured width, unit length like the reference's (the L2 norm is the
+    // encoder's last step in both).
+    let want = fx
         .root()
         .get_any("frontend.embedding")
         .expect("e")
         .into_dimensionality::<Ix1>()
         .expect("1-D");
+    assert_eq!(e.len(), cfg.prosody_encoder.embed_dim, "embedding width = embed_dim");
+    assert_eq!(want.len(), e.len(), "reference embedding width");
+    let want_norm = want.iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((want_norm - 1.0).abs() < 1e-6, "reference ‖e‖ = {want_norm}");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! MDM denoiser vs the PyTorch reference (`tests/fixtures/denoiser.safetensors`, tiny model).
 //!
 //! Bars (SPEC §9 / §3): cond, null and CFG x0 (and every intermediate) rel L2 ≤ 1e-5; the pe
-//! table within abs 5e-5 (PyTorch's f32 `exp` is 1 ulp off for some `div` values).
+//! table within abs 5e-7, a regression bar under SPEC §3's 5e-5 (see `PE_ABS`).
 
 use ndarray::{Array1, Array2, Array3, Axis, Ix1, Ix2, stack};
 use s2m_core::config::ModelConfig;
@@ -11,6 +11,12 @@ use s2m_core::weights::WeightsFile;
 
 /// SPEC §9: denoiser forward (cond, null, CFG) vs original MDM float32, rel L2.
 const REL: f64 = 1e-5;
+
+/// The pe table vs PyTorch's, max abs: 5e-7, about 8× the measured 6.0e-8 (half an ulp near 1:
+/// the same f32 `div` and angles, sin/cos rounded independently) over all 1041 rows the fixture
+/// holds (t = 0..999, then every 100th row to 4999). SPEC §3's 5e-5 allows for a torch `exp`
+/// one ulp off, which these fixtures do not show; a wrong row is off by ~1.
+const PE_ABS: f64 = 5e-7;
 
 struct Fx {
     file: WeightsFile,
@@ -59,12 +65,41 @@ fn sl<D: ndarray::Dimension>(a: &ndarray::Array<f32, D>) -> &[f32] {
 #[test]
 fn pe_table_matches_pytorch() {
     let (mdm, fx) = setup();
+    // `pe` [N+1, d]: the rows the sequence uses in the denoiser fixture.
     let pe = fx.a2("pe");
     let ours = mdm.pe.slice(ndarray::s![0..pe.nrows(), ..]).to_owned();
     let d = diff(sl(&ours), sl(&pe));
-    eprintln!("mdm pe: max abs {:.3e}", d.max_abs);
-    // abs 5e-5: SPEC §3 (torch's f32 exp is 1 ulp off for 1-2 div values; p amplifies it)
-    assert_close("pe", sl(&ours), sl(&pe), pe.shape(), Tolerance::abs(5e-5));
+    eprintln!("mdm pe (rows 0..{}): max abs {:.3e}", pe.nrows(), d.max_abs);
+    assert_close("pe", sl(&ours), sl(&pe), pe.shape(), Tolerance::abs(PE_ABS));
+    // `pe_table` [R, d] at `pe_table.rows`: every timestep row (t = 0..999) and every 100th row
+    // up to max_len - 1.
+    let rows = fx.file.root().get_i64("pe_table.rows").expect("pe_table.rows");
+    let table = fx.a2("pe_table");
+    assert_eq!(rows.len(), table.nrows(), "pe_table rows");
+    assert!(
+        (0..1000).all(|t| rows.iter().any(|&r| r == t)),
+        "pe_table holds every timestep row"
+    );
+    assert_eq!(
+        *rows.iter().last().expect("rows") as usize,
+        mdm.pe.nrows() - 1,
+        "last row"
+    );
+    let ours = ndarray::stack(
+        Axis(0),
+        &rows.iter().map(|&r| mdm.pe.row(r as usize)).collect::<Vec<_>>(),
+    )
+    .expect("stack rows");
+    let d = diff(sl(&ours), sl(&table));
+    eprintln!(
+        "mdm pe_table ({} rows up to {}): max abs {:.3e} at row {} col {}",
+        rows.len(),
+        mdm.pe.nrows() - 1,
+        d.max_abs,
+        rows[d.worst_index / table.ncols()],
+        d.worst_index % table.ncols()
+    );
+    assert_close("pe_table", sl(&ours), sl(&table), table.shape(), Tolerance::abs(PE_ABS));
 }
 
 #[test]

@@ -5,4 +5,5 @@ mod decode;
 mod diffusion;
 mod ecapa;
 mod mdm;
+mod ops;
 mod weights;

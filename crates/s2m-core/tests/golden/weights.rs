@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use ndarray::{Array1, Array3};
+use ndarray::Array3;
 use s2m_core::config::ModelConfig;
 use s2m_core::ecapa_tdnn::EcapaTdnn;
 use s2m_core::mdm::Mdm;
@@ -267,5 +267,42 @@ fn f16_model_loads_and_runs() {
         &[6 * 129],
         1e-2,
     );
-    let _: Array1<f32> = e16;
+    // The f16 file's values are what got loaded: each weight is its f32 value rounded to f16,
+    // exactly (f16 → f32 is exact), and the outputs moved.
+    let round = |a: f32| half::f16::from_f32(a).to_f32();
+    let pairs: [(&str, Vec<f32>, Vec<f32>); 4] = [
+        (
+            "denoiser.embed_prosody.weight",
+            mdm16.embed_prosody.weight.iter().copied().collect(),
+            mdm32.embed_prosody.weight.iter().copied().collect(),
+        ),
+        (
+            "denoiser.seqTransEncoder.layers.0.self_attn.in_proj_weight",
+            mdm16.layers[0].self_attn.in_proj_weight.iter().copied().collect(),
+            mdm32.layers[0].self_attn.in_proj_weight.iter().copied().collect(),
+        ),
+        (
+            "denoiser.seqTransEncoder.layers.0.norm1.weight",
+            mdm16.layers[0].norm1.weight.to_vec(),
+            mdm32.layers[0].norm1.weight.to_vec(),
+        ),
+        (
+            "denoiser.output_process.poseFinal.bias",
+            mdm16.output_process.pose_final.bias.to_vec(),
+            mdm32.output_process.pose_final.bias.to_vec(),
+        ),
+    ];
+    for (key, w16, w32) in &pairs {
+        assert_eq!(w16.len(), w32.len(), "{key}");
+        let rounded: Vec<f32> = w32.iter().map(|&v| round(v)).collect();
+        assert!(
+            w16.iter().zip(&rounded).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{key}: f16 load is not the f32 value rounded to f16"
+        );
+        assert!(w16 != w32, "{key}: no weight changed by the f16 rounding");
+    }
+    assert!(
+        de.rel_l2 > 0.0 && dy.rel_l2 > 0.0,
+        "f16 weights gave bit-identical outputs"
+    );
 }
