@@ -21,6 +21,15 @@ pub const SUPPORTED_FORMAT_VERSIONS: &[u32] = &[1];
 /// claiming more is rejected instead of allocating gigabytes.
 pub const MAX_PE_ROWS: usize = 1 << 16;
 
+/// Largest span `dilation · (kernel - 1)` of an encoder convolution, in fbank frames (its zero
+/// padding is half of it). The encoder reads at most 60 000 frames, so a wider span only sees
+/// padding; the bound keeps the padding and tap offsets far from overflow (a dilation of 2^63
+/// panicked in `TdnnBlock::load`).
+pub const MAX_CONV_SPAN: usize = 1 << 16;
+
+/// Largest `motion.fps` accepted (mocap runs at up to a few hundred).
+pub const MAX_FPS: u32 = 1000;
+
 /// Everything needed to run a model file, as stored in its metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -395,6 +404,12 @@ impl EcapaConfig {
                     self.kernel_sizes[i]
                 )));
             }
+            let (d, k) = (self.dilations[i], self.kernel_sizes[i]);
+            if d.checked_mul(k - 1).is_none_or(|span| span > MAX_CONV_SPAN) {
+                return Err(bad(format!(
+                    "prosody_encoder: dilations[{i}] = {d} and kernel_sizes[{i}] = {k} span more than {MAX_CONV_SPAN} frames"
+                )));
+            }
         }
         for i in 1..n - 1 {
             if !self.channels[i].is_multiple_of(self.res2net_scale) {
@@ -524,8 +539,8 @@ impl DiffusionConfig {
 
 impl MotionConfig {
     fn validate(&self) -> Result<()> {
-        if self.fps == 0 {
-            return Err(bad("motion.fps must be positive"));
+        if self.fps == 0 || self.fps > MAX_FPS {
+            return Err(bad(format!("motion.fps = {} must be in 1..={MAX_FPS}", self.fps)));
         }
         if self.representation != "axis_angle_radians" {
             return Err(bad(format!(
@@ -690,6 +705,18 @@ pub(crate) mod tests {
         let e = ModelConfig::from_metadata(&meta(&c, "1")).expect_err("must fail");
         assert!(matches!(e, Error::Config(_)), "{e}");
         assert!(e.to_string().contains("more than usize::MAX"), "{e}");
+        // A dilation of 2^63 overflowed the padding d·(k-1)/2 (a panic at load in debug builds);
+        // an fps of u32::MAX surfaced as a complaint about the CLI's --overlap.
+        let mut c = tiny_json();
+        c["prosody_encoder"]["dilations"][1] = (1u64 << 63).into();
+        assert!(
+            err_of(&c).contains("dilations[1] = 9223372036854775808"),
+            "{}",
+            err_of(&c)
+        );
+        let mut c = tiny_json();
+        c["motion"]["fps"] = u32::MAX.into();
+        assert!(err_of(&c).contains("motion.fps = 4294967295"), "{}", err_of(&c));
     }
 
     #[test]
