@@ -103,6 +103,33 @@ pub fn read_f32(bytes: &[u8], name: &str) -> Result<ndarray::ArrayD<f32>> {
             bytes.len()
         )));
     }
+    // The header length field (2 bytes in format 1.x, 4 in 2.x/3.x) is checked against the
+    // bytes present first: the parser allocates it before reading (a 20-byte file claiming a
+    // 4 GB header was an out-of-memory abort, found by fuzz/npy).
+    let (len_at, len_size) = match bytes.get(6) {
+        Some(1) => (8, 2),
+        Some(2 | 3) => (8, 4),
+        _ => {
+            return Err(bad(
+                "not a .npy file (no \\x93NUMPY magic or an unknown format version)".into(),
+            ));
+        }
+    };
+    if bytes.get(..6) != Some(b"\x93NUMPY".as_slice()) || bytes.len() < len_at + len_size {
+        return Err(bad(
+            "not a .npy file (no \\x93NUMPY magic, or cut inside the header)".into()
+        ));
+    }
+    let header_len = bytes[len_at..len_at + len_size]
+        .iter()
+        .rev()
+        .fold(0usize, |acc, &b| (acc << 8) | usize::from(b));
+    if header_len > bytes.len() - len_at - len_size {
+        return Err(bad(format!(
+            "the .npy header claims {header_len} header bytes but the file holds {} (truncated or corrupt)",
+            bytes.len()
+        )));
+    }
     let mut rest = bytes;
     let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
         .map_err(|e| bad(format!("not a float32 .npy array ({e})")))?;
@@ -123,6 +150,31 @@ pub fn read_f32(bytes: &[u8], name: &str) -> Result<ndarray::ArrayD<f32>> {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn read_f32_refuses_a_header_length_past_the_end_before_allocating_it() {
+        // fuzz/npy's out-of-memory input: format 3.0 claiming a 0xF8F8F8F8-byte header.
+        let mut bytes = b"\x93NUMPY\x03\x00".to_vec();
+        bytes.extend_from_slice(&0xF8F8_F8F8u32.to_le_bytes());
+        bytes.extend_from_slice(b"{'descr': '<f4'");
+        let e = super::read_f32(&bytes, "hostile.npy").expect_err("must fail");
+        assert!(
+            e.to_string().contains("hostile.npy") && e.to_string().contains("header bytes"),
+            "{e}"
+        );
+        for cut in [
+            b"".as_slice(),
+            b"\x93NUMPY",
+            b"\x93NUMPY\x01\x00\x10",
+            b"NOTNPY\x01\x00\x00\x00",
+        ] {
+            assert!(super::read_f32(cut, "cut.npy").is_err());
+        }
+        // A real one still reads.
+        let mut ok = Vec::new();
+        super::write_npy(&mut ok, ndarray::Array2::<f32>::ones((2, 129)).view()).unwrap();
+        assert_eq!(super::read_f32(&ok, "ok.npy").unwrap().shape(), &[2, 129]);
+    }
     use super::*;
     use ndarray::{Array0, Array2};
     use ndarray_npy::ReadNpyExt;
@@ -165,4 +217,3 @@ mod tests {
         assert_eq!(&s[data..data + 4], &[b's', 0, 0, 0]);
     }
 }
-
