@@ -399,7 +399,10 @@ fn assert_overflow_names_the_step(device: Device) {
         .generate(&input, &opts)
         .expect_err("must overflow");
     let msg = e.to_string();
-    assert!(matches!(e, s2m::Error::Core(CoreError::NonFinite(_))), "{device:?}: {msg}");
+    assert!(
+        matches!(e, s2m::Error::Core(CoreError::NonFinite(_))),
+        "{device:?}: {msg}"
+    );
     assert!(msg.contains("overflowed at step t = 500"), "{device:?}: {msg}");
 }
 
