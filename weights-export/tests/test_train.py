@@ -191,13 +191,16 @@ def test_rust_cli_generates_from_toy_export(toy_run, tmp_path):
     ref = _reference_generate(model, wav, steps=4, seed=0)
     # rel L2 <= 1e-4: SPEC §9's CLI round-trip bar (the Rust CLI's own tests measure ~1e-6)
     assert np.linalg.norm(x - ref) / np.linalg.norm(ref) <= 1e-4
-    # 2 s = 60 frames is over the toy model's 32: exit 1 naming the file, nothing written
+    # 2 s = 60 frames is over the toy model's 32: generated in overlapping windows, every frame
     long = tmp_path / "two_seconds.wav"
-    audio.write_wav(long, np.zeros(2 * SR), SR)
+    audio.write_wav(long, _speechlike(2 * SR, np.random.default_rng(6)), SR)
     r = subprocess.run([str(exe), "generate", str(long), "--model", str(model), "-o",
-                        str(tmp_path / "y.npy"), "--device", "cpu"],
+                        str(tmp_path / "y.npy"), "--steps", "2", "--device", "cpu",
+                        "--overlap", "0.3"],
                        capture_output=True, text=True, timeout=TIMEOUT, check=False)
-    assert r.returncode == 1 and str(long) in r.stderr and not (tmp_path / "y.npy").exists()
+    assert r.returncode == 0, r.stderr
+    y = np.load(tmp_path / "y.npy")
+    assert y.shape == (60, 129) and np.isfinite(y).all()
 
 
 # ------------------------------------------------------------------------ loss semantics
