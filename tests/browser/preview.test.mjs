@@ -165,7 +165,7 @@ try {
   const p1 = await state();
   const pb = await shot("paused-b");
   check(!p1.playing && p0.time === p1.time && p0.frameText === p1.frameText, "pause stops the clock",
-    `t = ${p0.time.toFixed(3)} then ${p1.time.toFixed(3)} s`);
+    `t = ${p0.time} then ${p1.time} s, "${p0.frameText}" then "${p1.frameText}", playing ${p1.playing}`);
   check(p1.audio.paused, "pause pauses the audio");
   n = await differingPixels(pa, pb);
   check(n === 0, "paused picture does not change", `${n} pixels differ`);

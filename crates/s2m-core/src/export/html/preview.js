@@ -212,6 +212,7 @@
     audioOk = false;
     source = "paused";
     if (hasAudio) audio.pause();
+    render();
   }
 
   function seek(t) {
@@ -225,6 +226,7 @@
         audioNote = " (audio cannot seek: " + err.name + ")";
       }
     }
+    render();
   }
 
   const frameOf = (t) => Math.min(T - 1, Math.max(0, Math.floor(t * fps + 1e-6)));
@@ -355,11 +357,18 @@
   canvas.addEventListener("dblclick", () => Object.assign(cam, home));
 
   function tick() {
-    let t = clock();
-    if (playing && t >= duration) {
+    if (playing && clock() >= duration) {
       pause();
-      t = baseTime = duration;
+      baseTime = duration;
     }
+    render();
+    requestAnimationFrame(tick);
+  }
+
+  // Draws the figure and updates the labels for the current clock. Called every animation frame
+  // and at once by pause() and seek(), so the labels never lag a click by one frame.
+  function render() {
+    const t = clock();
     const f = frameOf(t);
     if (document.activeElement !== slider || playing) slider.value = String(f);
     $("s2m-frame").textContent = `frame ${f} / ${T - 1}`;
@@ -368,7 +377,6 @@
     $("s2m-play").disabled = playing;
     $("s2m-pause").disabled = !playing;
     draw(t);
-    requestAnimationFrame(tick);
   }
 
   window.s2mPreview = {
