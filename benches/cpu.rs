@@ -1,14 +1,29 @@
-//! CPU reference-path benches (criterion): the audio front end, the ECAPA-TDNN encoder at the
-//! SeamlessExpressive base config, and one denoiser forward (batch 2 = cond + uncond, 300 frames)
-//! at the tiny and the paper configs, and one guided sampler step (the same forward + CFG + update). Models get random weights from
-//! `s2m_core::testing` (fixed seeds).
+//! CPU benches (criterion): what `s2m generate --device cpu` runs.
 //!
-//! `cargo bench --bench cpu -- --warm-up-time 1 --measurement-time 5`
+//! - `cpu/{tiny,paper}`: the real sampling loop, `CpuSampler::sample` (the sampler built once,
+//!   outside the timed region) for one 10 s window — batch 1, 300 frames, DDIM η 0, CFG 2.5
+//!   with cond + uncond batched, x_T and each z drawn from the seed inside the loop — at
+//!   K = 2, 10 and 50 steps. Inside the timed region: exactly one `sample` call (its input
+//!   buffers, the noise draws, K batched forwards, K CFG + DDIM updates). The summary at the end
+//!   gives the guided step as (t(K=10) − t(K=2)) / 8 and the 50-step sample as measured.
+//! - the front end users also run once per clip: fbank of 10 s and 60 s, and the ECAPA-TDNN
+//!   encoder at SeamlessExpressive's base size on 10 s.
+//!
+//! The paper configuration runs with `S2M_BENCH_PAPER=1` (a DDIM-50 sample is tens of seconds on
+//! 2 cores). Models get random weights from `s2m_core::testing` (fixed seeds). Thread counts
+//! follow `RAYON_NUM_THREADS` (the denoiser) and `MATMUL_NUM_THREADS` (the ECAPA encoder's
+//! matrixmultiply), as ARCHITECTURE.md says.
+//!
+//! `S2M_BENCH_PAPER=1 cargo bench --bench cpu` — BENCHMARKS.md has the numbers.
+
+mod common;
 
 use std::hint::black_box;
 
-use criterion::{Criterion, criterion_group, criterion_main};
-use s2m_core::testing::{Rng, ecapa_base_config, paper_config, random_ecapa, random_mdm, tiny_config};
+use common::{Inputs, SAMPLE_K, STEP_KS, Timings, sample_id};
+use criterion::Criterion;
+use s2m_core::diffusion::{CpuSampler, Sampler};
+use s2m_core::testing::{Rng, ecapa_base_config, random_ecapa, random_mdm};
 
 /// Speech-like test audio: a gliding tone with a 4 Hz envelope plus a little noise, 16 kHz.
 fn audio_16k(seconds: usize, rng: &mut Rng) -> Vec<f32> {
@@ -38,7 +53,6 @@ fn bench_fbank(c: &mut Criterion) {
 
 fn bench_ecapa(c: &mut Criterion) {
     let enc = random_ecapa(ecapa_base_config(), 2);
-    eprintln!("ECAPA base: {} parameters", enc.n_params());
     let frames = s2m_core::audio::num_frames(10 * 16_000);
     let x = Rng::new(3).a2(frames, 80, 1.0);
     let mut g = c.benchmark_group("ecapa");
@@ -49,70 +63,39 @@ fn bench_ecapa(c: &mut Criterion) {
     g.finish();
 }
 
-fn bench_denoiser(c: &mut Criterion) {
-    let mut rng = Rng::new(4);
-    let mut g = c.benchmark_group("denoiser forward (batch 2, 300 frames)");
-    g.sample_size(10);
-    for (name, cfg) in [
-        ("tiny d32 h2 l2 ff64", tiny_config()),
-        ("paper d512 h4 l8 ff1024", paper_config()),
-    ] {
-        let e = cfg.prosody_dim;
-        let mdm = random_mdm(cfg, 5);
-        let x = rng.a3(2, 300, 129, 1.0);
-        let mut p = rng.a2(2, e, 1.0);
-        p.row_mut(1).fill(0.0); // the null condition, as the CFG batch has it
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                mdm.forward(black_box(x.view()), 500, black_box(p.view()))
-                    .map(|y| y[[0, 0, 0]])
-                    .unwrap_or(0.0)
-            })
-        });
+/// The sampling loop at K = 2, 10, 50 for each configuration; returns the group names.
+fn bench_sampling(c: &mut Criterion, timings: &Timings) -> Vec<String> {
+    let mut groups = Vec::new();
+    for case in common::cases(false) {
+        let mdm = random_mdm(case.cfg.clone(), 7);
+        let mut sampler = CpuSampler::new(&mdm);
+        let name = format!("cpu/{}", case.name);
+        let mut g = c.benchmark_group(&name);
+        common::configure(&mut g, &case);
+        for k in [STEP_KS[0], STEP_KS[1], SAMPLE_K] {
+            let inputs = Inputs::new(case.cfg.prosody_dim, k);
+            let req = inputs.request();
+            let id = sample_id(k);
+            let key = format!("{name}/{id}");
+            g.bench_function(&id, |b| {
+                timings.iter(b, &key, || {
+                    let x = sampler.sample(black_box(&req)).expect("sample");
+                    black_box(x[[0, 0, 0]]);
+                })
+            });
+        }
+        g.finish();
+        groups.push(name);
     }
-    g.finish();
+    groups
 }
 
-/// One guided diffusion step as the sampler runs it: a schedule of one kept step, so one
-/// `CpuSampler::sample` call is exactly one batched cond+uncond forward (batch 2, 300 frames),
-/// the CFG combine, the DDIM update and the noise draw.
-fn bench_guided_step(c: &mut Criterion) {
-    use s2m_core::diffusion::cpu::CpuSampler;
-    use s2m_core::diffusion::respace::Spacing;
-    use s2m_core::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule};
-    let schedule = SpacedSchedule::new(1000, &Spacing::Sections(vec![1])).expect("one-step schedule");
-    let mut g = c.benchmark_group("guided step (B 1, CFG batch 2, 300 frames)");
-    g.sample_size(10);
-    for (name, cfg) in [
-        ("tiny d32 h2 l2 ff64", tiny_config()),
-        ("paper d512 h4 l8 ff1024", paper_config()),
-    ] {
-        let prosody = Rng::new(6).a2(1, cfg.prosody_dim, 0.1);
-        let mdm = random_mdm(cfg, 7);
-        let noise = Noise {
-            seed: 8,
-            x_t: None,
-            z: None,
-        };
-        let req = SampleRequest {
-            prosody: prosody.view(),
-            frames: 300,
-            schedule: &schedule,
-            kind: SamplerKind::Ddim { eta: 0.0 },
-            guidance: 2.5,
-            noise: &noise,
-            inpaint: None,
-            observer: None,
-        };
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                let mut sampler = CpuSampler::new(&mdm);
-                sampler.sample(black_box(&req)).map(|x| x[[0, 0, 0]]).unwrap_or(0.0)
-            })
-        });
-    }
-    g.finish();
+fn main() {
+    let mut c = Criterion::default().configure_from_args();
+    let timings = Timings::default();
+    bench_fbank(&mut c);
+    bench_ecapa(&mut c);
+    let groups = bench_sampling(&mut c, &timings);
+    c.final_summary();
+    timings.summary(&groups);
 }
-
-criterion_group!(benches, bench_fbank, bench_ecapa, bench_denoiser, bench_guided_step);
-criterion_main!(benches);

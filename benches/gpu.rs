@@ -1,28 +1,35 @@
-//! GPU benches: the denoiser forward (2 sequences × 300 frames) and one guided step for batch 1
-//! (forward over cond + uncond, CFG, DDPM update, with the step's uniform and z written), tiny
-//! and paper configurations — the shapes of the CPU benches in `benches/cpu.rs`.
+//! GPU benches (criterion): what `s2m generate --device gpu` runs, in the shapes of
+//! `benches/cpu.rs`.
 //!
-//! Each iteration submits and WAITS for the device inside the timed region (`iter_custom`).
-//! Skips with a message when no hardware adapter exists; `S2M_ALLOW_SOFTWARE=1` allows
-//! lavapipe & co. (there the paper configuration is skipped unless `S2M_BENCH_PAPER=1`: one
-//! guided step is ~23 GFLOP, tens of seconds on a software rasterizer).
+//! `gpu/{tiny,paper}`: the real sampling loop, `GpuSampler::sample` (weights uploaded and the
+//! sampler built once, outside the timed region; one untimed call allocates the workspace) for
+//! one 10 s window — batch 1, 300 frames, DDIM η 0, CFG 2.5 (cond + uncond batched), x_T and
+//! each z drawn on the host from the seed — at K = 2, 10 and 50 steps. Inside the timed region:
+//! exactly one `sample` call: x_T and the prosody rows written, K steps of (step scalars and z
+//! written, one submit), at most two steps in flight, and the single final readback (which
+//! waits for the device). The summary at the end gives the guided step as
+//! (t(K=10) − t(K=2)) / 8 and the 50-step sample as measured.
+//!
+//! Skips with the reason when no hardware adapter exists; `S2M_ALLOW_SOFTWARE=1` allows
+//! lavapipe & co., where the paper configuration runs only with `S2M_BENCH_PAPER=1` (one guided
+//! step is ~23 GFLOP: seconds on a software rasterizer). On a hardware adapter it runs unless
+//! `S2M_BENCH_PAPER=0`.
 //!
 //! `cargo bench --bench gpu`
 
+mod common;
+
+use std::hint::black_box;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
 
+use common::{Inputs, SAMPLE_K, STEP_KS, Timings, sample_id};
 use criterion::Criterion;
-use s2m_core::diffusion::{SpacedSchedule, Spacing};
-use s2m_core::testing::{paper_config, random_mdm, tiny_config};
-use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, Shape};
-
-fn flag(name: &str) -> bool {
-    std::env::var(name).as_deref() == Ok("1")
-}
+use s2m_core::diffusion::Sampler;
+use s2m_core::testing::random_mdm;
+use s2m_gpu::{AdapterPolicy, GpuContext, GpuSampler};
 
 fn main() {
-    let policy = if flag("S2M_ALLOW_SOFTWARE") {
+    let policy = if std::env::var("S2M_ALLOW_SOFTWARE").as_deref() == Ok("1") {
         AdapterPolicy::AllowSoftware
     } else {
         AdapterPolicy::HardwareOnly
@@ -39,51 +46,33 @@ fn main() {
         "gpu benches on {} ({:?}, {:?})",
         info.name, info.device_type, info.backend
     );
-    let mut c = Criterion::default()
-        .configure_from_args()
-        .sample_size(10)
-        .measurement_time(Duration::from_secs(5));
-    // The CPU bench's shapes (benches/cpu.rs): a forward over 2 sequences of 300 frames, and a
-    // guided step for batch 1 (cond + uncond = the same 2 sequences), tiny and paper configs.
-    let (seqs, batch, frames) = (2usize, 1usize, 300usize);
-    // A real 1000-step DDPM schedule; step j = 500 (t = 500) is timed.
-    let schedule = SpacedSchedule::new(1000, &Spacing::full(1000)).expect("schedule");
-    let j = 500usize;
-    let t = schedule.timesteps[j];
-    for (name, cfg) in [("tiny", tiny_config()), ("paper", paper_config())] {
-        if name == "paper" && ctx.is_software() && !flag("S2M_BENCH_PAPER") {
-            println!("gpu/paper skipped on a software adapter (set S2M_BENCH_PAPER=1 to run it)");
-            continue;
-        }
-        let mdm = random_mdm(cfg, 1);
-        let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).expect("upload");
-        den.ensure(Shape {
-            batch: seqs,
-            seqs,
-            frames,
-        })
-        .expect("workspace");
-        c.bench_function(&format!("gpu/{name}/forward_seqs{seqs}_n{frames}"), |b| {
-            b.iter_custom(|iters| {
-                let t0 = Instant::now();
-                for _ in 0..iters {
-                    den.run_resident(t).expect("forward");
-                }
-                t0.elapsed()
-            })
-        });
-        drop(den);
+    let mut c = Criterion::default().configure_from_args();
+    let timings = Timings::default();
+    let mut groups = Vec::new();
+    for case in common::cases(!ctx.is_software()) {
+        let mdm = random_mdm(case.cfg.clone(), 7);
         let mut sampler = GpuSampler::new(Arc::clone(&ctx), &mdm).expect("upload");
-        sampler.bench_step(batch, frames, &schedule, j).expect("warm-up");
-        c.bench_function(&format!("gpu/{name}/guided_step_b{batch}_cfg_n{frames}"), |b| {
-            b.iter_custom(|iters| {
-                let t0 = Instant::now();
-                for _ in 0..iters {
-                    sampler.bench_step(batch, frames, &schedule, j).expect("step");
-                }
-                t0.elapsed()
-            })
-        });
+        // Untimed: allocate the workspace for (B 1, 300 frames), as a second call finds it.
+        let warm = Inputs::new(case.cfg.prosody_dim, 1);
+        sampler.sample(&warm.request()).expect("warm-up sample");
+        let name = format!("gpu/{}", case.name);
+        let mut g = c.benchmark_group(&name);
+        common::configure(&mut g, &case);
+        for k in [STEP_KS[0], STEP_KS[1], SAMPLE_K] {
+            let inputs = Inputs::new(case.cfg.prosody_dim, k);
+            let req = inputs.request();
+            let id = sample_id(k);
+            let key = format!("{name}/{id}");
+            g.bench_function(&id, |b| {
+                timings.iter(b, &key, || {
+                    let x = sampler.sample(black_box(&req)).expect("sample");
+                    black_box(x[[0, 0, 0]]);
+                })
+            });
+        }
+        g.finish();
+        groups.push(name);
     }
     c.final_summary();
+    timings.summary(&groups);
 }

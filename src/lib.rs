@@ -78,7 +78,7 @@ pub fn bundled_model() -> Result<Model> {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum Device {
-    /// The ndarray reference path.
+    /// The CPU path (`s2m_core`: the gemm-crate denoiser, tested against its ndarray reference).
     Cpu,
     /// wgpu, on any adapter — a software one (lavapipe) included, for parity checks.
     Gpu,
@@ -121,7 +121,7 @@ impl Generator {
             let sampler = s2m_gpu::GpuSampler::new(std::sync::Arc::new(ctx), &model.denoiser)?;
             Ok((Box::new(sampler), description))
         };
-        let cpu_description = "CPU (ndarray reference path)".to_string();
+        let cpu_description = "CPU (s2m-core: gemm denoiser, ndarray ECAPA)".to_string();
         let (backend, description) = match device {
             Device::Cpu => (Backend::Cpu, cpu_description),
             Device::Gpu => {
@@ -185,7 +185,7 @@ impl Generator {
         let streamer = s2m_core::windowed::Streamer::new(model, opts)?;
         let resampler = s2m_core::audio::StreamingResampler::new(sample_rate, s2m_core::audio::SAMPLE_RATE)?;
         let sampler = match backend {
-            Backend::Cpu => StreamSampler::Cpu(CpuSampler::new(&model.denoiser)),
+            Backend::Cpu => StreamSampler::Cpu(Box::new(CpuSampler::new(&model.denoiser))),
             Backend::Gpu(g) => StreamSampler::Gpu(g.as_mut()),
         };
         Ok(Stream {
@@ -214,7 +214,7 @@ impl Generator {
             Err(s2m_core::Error::Backend(msg)) if self.auto => {
                 log::warn!("device auto: the GPU failed while sampling ({msg}); continuing on the CPU");
                 self.backend = Backend::Cpu;
-                self.description = "CPU (ndarray reference path; GPU failed)".into();
+                self.description = "CPU (s2m-core; GPU failed)".into();
                 self.generate(input, opts)
             }
             other => Ok(other?),
@@ -223,14 +223,14 @@ impl Generator {
 }
 
 enum StreamSampler<'g> {
-    Cpu(CpuSampler<'g>),
+    Cpu(Box<CpuSampler<'g>>), // boxed: the CPU workspace is large beside a reference
     Gpu(&'g mut s2m_gpu::GpuSampler),
 }
 
 impl StreamSampler<'_> {
     fn get(&mut self) -> &mut dyn Sampler {
         match self {
-            StreamSampler::Cpu(c) => c,
+            StreamSampler::Cpu(c) => c.as_mut(),
             StreamSampler::Gpu(g) => *g,
         }
     }

@@ -6,7 +6,7 @@
 
 use ndarray::{Array1, Array2, Array3, ArrayView1, ArrayView2, ArrayView3, ArrayViewMut2, Axis, Zip};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::weights::Weights;
 
 /// `y = x · wᵀ + b` for `x [m, in]`, `w [out, in]` (PyTorch `nn.Linear`).
@@ -149,6 +149,394 @@ pub fn conv1d(
         y += &b;
     }
     y
+}
+
+// ---------------------------------------------------------------------------------------------
+// The fast CPU path: the same maths as the ops above with a blocked SIMD GEMM and fused
+// elementwise passes over row-major `[rows, n]` slices. The denoiser's forward
+// (`mdm::Workspace`) is built from these; each is tested against its reference op above.
+//
+// SIMD without `target-cpu=native`: the elementwise loops run inside `pulp::Arch::dispatch`,
+// which detects AVX-512 / AVX2+FMA at run time and compiles the (inlined) loop body for it;
+// the GEMM (the `gemm` crate) dispatches the same way. Results do not depend on which ISA ran
+// (every `mul_add` is fused on all of them; the software fallback is exact too).
+
+/// Whether [`gemm()`] overwrites or accumulates into its destination.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Accum {
+    /// `c = a · b`.
+    Replace,
+    /// `c += a · b`.
+    Add,
+}
+
+/// `c = a · b` or `c += a · b` (see [`Accum`]) for f32 views of any strides, on the calling
+/// thread: `a [m, k]`, `b [k, n]` (pass `w.t()` for a PyTorch `[out, in]` weight), `c [m, n]`.
+///
+/// The `gemm` crate (run-time AVX-512 / AVX2+FMA / NEON dispatch). Its reduction order for an
+/// element depends only on k, not on the row offset or count, as long as a piece avoids its
+/// special small paths: one row (GEMV), at most 256 outputs (dot-product kernels), both m and
+/// n ≤ 64 with k > 512 (other k blocking). So callers may split the rows of `c` into pieces of
+/// ≥ 16 rows (n ≥ 17, or k ≤ 512 where n ≤ 64) between threads without changing a bit of the
+/// result (tested here and in `mdm`).
+#[allow(unsafe_code)] // the one call into the raw-pointer GEMM; see SAFETY below
+pub fn gemm(mut c: ArrayViewMut2<f32>, a: ArrayView2<f32>, b: ArrayView2<f32>, accum: Accum) -> Result<()> {
+    let (m, k) = a.dim();
+    let (kb, n) = b.dim();
+    if kb != k || c.dim() != (m, n) {
+        return Err(Error::InvalidArgument(format!(
+            "gemm: [{m}, {k}] · [{kb}, {n}] into {:?}",
+            c.shape()
+        )));
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if accum == Accum::Replace {
+            c.fill(0.0);
+        }
+        return Ok(());
+    }
+    let (c_rs, c_cs) = (c.strides()[0], c.strides()[1]);
+    let (a_rs, a_cs) = (a.strides()[0], a.strides()[1]);
+    let (b_rs, b_cs) = (b.strides()[0], b.strides()[1]);
+    // SAFETY: `gemm::gemm` reads lhs[i, p] = *(lhs + i·lhs_rs + p·lhs_cs) for i < m, p < k,
+    // rhs[p, j] likewise for p < k, j < n, and reads (when read_dst) and writes dst[i, j] for
+    // i < m, j < n; nothing else. The pointers and strides are those of ndarray views of exactly
+    // these shapes (checked above, none empty), whose every in-shape index addresses an
+    // initialised f32 inside the view's allocation (the views' invariant; `as_ptr` is element
+    // [0, 0], so negative strides are fine). `c` is a mutable view: its elements do not overlap
+    // one another, and it cannot overlap `a` or `b`, which are shared borrows alive at the same
+    // time. `Parallelism::None` runs on this thread only, and `T = f32` is a supported type.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            c_cs,
+            c_rs,
+            accum == Accum::Add,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+    Ok(())
+}
+
+// erf in f32: two weighted-minimax polynomials (Lawson's algorithm against mpmath,
+// `crates/s2m-core/tools/fit_erf_f32.py`), evaluated with FMAs:
+//   |x| <= ERF_SPLIT:            erf(x) = x + x·P(x²)              (P degree 5, abs error fit)
+//   ERF_SPLIT < |x| <= ERF_ONE:  erfc(|x|) = exp(|x|·Q(|x|) - |x|)  (Q degree 7, relative fit)
+//   |x| > ERF_ONE:               erf(x) = ±1 (erfc < 3e-8 there)
+// Max abs error vs libm's f64 erf, measured over every f32 in [0, 6] (the example
+// `cpu_kernels erf`): 8.6e-8; the tests check <= 1e-7 on a dense grid.
+const ERF_SPLIT: f32 = 0.921875;
+const ERF_ONE: f32 = 3.925;
+const ERF_P: [f32; 6] = [
+    0.128_379_06,
+    -0.376_123_07,
+    0.112_806_216,
+    -0.026_734_976,
+    0.004_956_392_6,
+    -0.000_583_493_2,
+];
+const ERF_Q: [f32; 8] = [
+    -0.128_893_35,
+    -0.634_185_4,
+    -0.107_795_954,
+    0.025_089_037,
+    -0.004_279_346,
+    0.000_492_035_76,
+    -3.338_215e-5,
+    9.844_119e-7,
+];
+
+#[inline(always)]
+fn horner<const N: usize>(c: &[f32; N], x: f32) -> f32 {
+    let mut r = c[N - 1];
+    for &ci in c[..N - 1].iter().rev() {
+        r = r.mul_add(x, ci);
+    }
+    r
+}
+
+/// `erfc(a)` for `a >= 0` in the tail form (meaningful for `a > ERF_SPLIT`; 0 beyond `ERF_ONE`).
+#[inline(always)]
+fn erfc_tail(a: f32) -> f32 {
+    let t = a.min(ERF_ONE);
+    let e = exp_f32(horner(&ERF_Q, t).mul_add(t, -t));
+    if a > ERF_ONE { 0.0 } else { e }
+}
+
+/// `exp(x)` in f32 for the fast path: `2^n · p(r)`, `n = round(x·log2 e)`, `r = x - n·ln 2`
+/// (Cody–Waite, two constants), `p` the degree-7 Taylor polynomial (truncation < 6e-9 relative
+/// on |r| <= ln2/2). Relative error ≤ 2·`f32::EPSILON` for x in [-87, 88] (tested); inputs are
+/// clamped there (below: ≈1.6e-38 instead of a subnormal or 0). Branch-free, so loops over it
+/// vectorise.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_145_75; // 0x3f317200: ln 2 rounded to 17 bits, so n·LN2_HI is exact
+    const LN2_LO: f32 = 1.428_606_8e-6; // ln 2 - LN2_HI
+    const P: [f32; 8] = [
+        1.0,
+        1.0,
+        0.5,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5040.0,
+    ];
+    // 1.5·2^23: adding it rounds to an integer n (ties to even) that sits in the low mantissa
+    // bits, so 2^n is built with integer ops (a float-to-int cast would not vectorise: Rust's
+    // `as` saturates, which LLVM lowers lane by lane).
+    const MAGIC: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let t = x.mul_add(std::f32::consts::LOG2_E, MAGIC);
+    let n = t - MAGIC;
+    let r = n.mul_add(-LN2_LO, n.mul_add(-LN2_HI, x));
+    // bits(t) = bits(MAGIC) + n, n in [-126, 127]: the biased exponent n + 127 of 2^n
+    let scale = f32::from_bits(t.to_bits().wrapping_sub(MAGIC.to_bits() - 127) << 23);
+    horner(&P, r) * scale
+}
+
+/// Exact-erf GELU in f32 for the fast path, `x/2 · (1 + erf(x/√2))` with the [`erf_f32`]
+/// polynomials; for x < 0 the factor `1 + erf(u)` is formed as `erfc(|u|)` directly (no
+/// cancellation). Vs [`gelu`]: abs error ≤ 1.25e-7·max(1, |x|) (about one ulp of the result),
+/// relative error ≤ 5e-6 for x > -5 (tested; 1.19e-7 and 3.3e-6 measured).
+#[inline(always)]
+pub fn gelu_f32(x: f32) -> f32 {
+    let u = x * std::f32::consts::FRAC_1_SQRT_2;
+    let a = u.abs();
+    let central = 1.0 + horner(&ERF_P, u * u).mul_add(u, u);
+    let e = erfc_tail(a);
+    let tail = if u < 0.0 { e } else { 2.0 - e };
+    0.5 * x * if a <= ERF_SPLIT { central } else { tail }
+}
+
+/// erf in f32, branch-free (see the constants above): max abs error 8.6e-8 vs libm's f64 erf
+/// (every f32 in [0, 6]; ±1 beyond, exactly odd), NaN for NaN.
+#[inline(always)]
+pub fn erf_f32(x: f32) -> f32 {
+    let a = x.abs();
+    let central = horner(&ERF_P, x * x).mul_add(x, x);
+    let tail = (1.0 - erfc_tail(a)).copysign(x);
+    let r = if a <= ERF_SPLIT { central } else { tail };
+    if x.is_nan() { x } else { r }
+}
+
+// The fused passes work on FEATURE-MAJOR activations `[features, tokens]` (the transpose of
+// the reference layout), the layout the fast forward keeps: there every product is
+// `Yᵀ = W · Xᵀ` with W the PyTorch `[out, in]` weight as stored, and the GEMM reads both operands
+// along their contiguous axis (no transposing pack of the weights on every call; measured
+// 1.2–1.4× the GFLOP/s of `Y = X · Wᵀ` on token-major X at these shapes).
+//
+// The loops are `WithSimd::with_simd` bodies (`#[inline(always)]`, as are the scalar functions
+// they call), so `pulp` compiles them inside its `#[target_feature]` entry points and LLVM
+// vectorises them (across tokens) for the detected ISA. A closure passed to `dispatch` is not
+// reliably inlined there: measured, it stayed scalar, with library `fmaf` calls.
+
+/// `x[f, j] += bias[f]` for feature-major `x [features, tokens]`.
+pub fn add_feature_bias(x: ArrayViewMut2<f32>, bias: &[f32]) {
+    with_unit_column_stride(x, |x| pulp::Arch::new().dispatch(FeatureMap { x, bias, gelu: false }));
+}
+
+/// `h[f, j] = gelu(h[f, j] + bias[f])` ([`gelu_f32`]) for feature-major `h [features, tokens]`:
+/// Linear bias + exact GELU in one pass.
+pub fn feature_bias_gelu(h: ArrayViewMut2<f32>, bias: &[f32]) {
+    with_unit_column_stride(h, |x| pulp::Arch::new().dispatch(FeatureMap { x, bias, gelu: true }));
+}
+
+/// Bias + residual + LayerNorm over the features of each token, fused, for feature-major
+/// `x [d, tokens]` already holding the residual plus a GEMM product accumulated into it:
+/// `x[:, j] = LayerNorm(x[:, j] + bias)` with γ, β — population variance, statistics and the
+/// normalisation in f64 as [`layer_norm_inplace`] (the variance as `E(x²) − mean²`, in one pass).
+/// `stats` is scratch of at least 2·tokens values.
+pub fn feature_bias_layer_norm(
+    x: ArrayViewMut2<f32>,
+    bias: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f64,
+    stats: &mut [f64],
+) {
+    with_unit_column_stride(x, |x| {
+        pulp::Arch::new().dispatch(FeatureLayerNorm {
+            x,
+            bias,
+            gamma,
+            beta,
+            eps,
+            stats,
+        })
+    });
+}
+
+/// Run `f` on `x` with contiguous rows: `x` itself (what the fast forward always passes), else a
+/// standard-layout copy written back.
+fn with_unit_column_stride(mut x: ArrayViewMut2<f32>, f: impl FnOnce(ArrayViewMut2<f32>)) {
+    if x.ncols() <= 1 || x.strides()[1] == 1 {
+        f(x);
+    } else {
+        let mut tmp = x.to_owned();
+        f(tmp.view_mut());
+        x.assign(&tmp);
+    }
+}
+
+/// Scale + softmax over the keys, fused, for attention scores laid out `[keys, queries]`
+/// (row-major in `s`, `queries` wide): each column becomes `softmax(scale · column)` (scale > 0),
+/// with [`exp_f32`] and f64 sums. `max` (f32) and `sum` (f64) are scratch of ≥ `queries` values.
+pub fn scaled_softmax_columns(s: &mut [f32], queries: usize, scale: f32, max: &mut [f32], sum: &mut [f64]) {
+    pulp::Arch::new().dispatch(SoftmaxColumns {
+        s,
+        queries,
+        scale,
+        max,
+        sum,
+    });
+}
+
+/// `x[r, j] += bias[j]` for row-major (token-major) `x [rows, bias.len()]`.
+pub fn add_bias_rows(x: &mut [f32], bias: &[f32]) {
+    if bias.is_empty() {
+        return;
+    }
+    for row in x.chunks_exact_mut(bias.len()) {
+        for (v, &b) in row.iter_mut().zip(bias) {
+            *v += b;
+        }
+    }
+}
+
+struct FeatureMap<'a> {
+    x: ArrayViewMut2<'a, f32>,
+    bias: &'a [f32],
+    gelu: bool,
+}
+
+impl pulp::WithSimd for FeatureMap<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        // Plain loops, no closures: a closure body is a function of its own that LLVM need
+        // not inline into the `#[target_feature]` caller.
+        let mut x = self.x;
+        for (mut row, &b) in x.rows_mut().into_iter().zip(self.bias) {
+            let Some(r) = row.as_slice_mut() else { continue }; // rows are contiguous (above)
+            if self.gelu {
+                for v in r {
+                    *v = gelu_f32(*v + b);
+                }
+            } else {
+                for v in r {
+                    *v += b;
+                }
+            }
+        }
+    }
+}
+
+struct FeatureLayerNorm<'a> {
+    x: ArrayViewMut2<'a, f32>,
+    bias: &'a [f32],
+    gamma: &'a [f32],
+    beta: &'a [f32],
+    eps: f64,
+    stats: &'a mut [f64],
+}
+
+impl pulp::WithSimd for FeatureLayerNorm<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let mut x = self.x;
+        let (d, n) = x.dim();
+        if d == 0 || self.stats.len() < 2 * n {
+            return;
+        }
+        let (mean, var) = self.stats.split_at_mut(n);
+        let var = &mut var[..n];
+        mean.fill(0.0);
+        var.fill(0.0);
+        // pass 1: x += bias; Σ x and Σ x² per token, in f64 (E[x²] - mean² loses nothing that
+        // matters there: f32 inputs, d terms; the reference's two passes agree to ~1e-16)
+        for (mut row, &b) in x.rows_mut().into_iter().zip(self.bias) {
+            let Some(r) = row.as_slice_mut() else { continue }; // rows are contiguous (above)
+            for ((v, m), q) in r.iter_mut().zip(mean.iter_mut()).zip(var.iter_mut()) {
+                *v += b;
+                let w = *v as f64;
+                *m += w;
+                *q += w * w;
+            }
+        }
+        let inv_d = 1.0 / d as f64;
+        for (m, q) in mean.iter_mut().zip(var.iter_mut()) {
+            *m *= inv_d;
+            let var = (*q * inv_d - *m * *m).max(0.0);
+            *q = 1.0 / (var + self.eps).sqrt();
+        }
+        // pass 2: (x - mean) · inv · γ + β
+        for ((mut row, &g), &be) in x.rows_mut().into_iter().zip(self.gamma).zip(self.beta) {
+            let Some(r) = row.as_slice_mut() else { continue };
+            for ((v, &m), &inv) in r.iter_mut().zip(mean.iter()).zip(var.iter()) {
+                *v = ((*v as f64 - m) * inv) as f32 * g + be;
+            }
+        }
+    }
+}
+
+struct SoftmaxColumns<'a> {
+    s: &'a mut [f32],
+    queries: usize,
+    scale: f32,
+    max: &'a mut [f32],
+    sum: &'a mut [f64],
+}
+
+impl pulp::WithSimd for SoftmaxColumns<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let q = self.queries;
+        if q == 0 || self.max.len() < q || self.sum.len() < q {
+            return;
+        }
+        let (max, sum, scale) = (&mut self.max[..q], &mut self.sum[..q], self.scale);
+        max.fill(f32::NEG_INFINITY);
+        sum.fill(0.0);
+        for row in self.s.chunks_exact(q) {
+            for (m, &v) in max.iter_mut().zip(row) {
+                *m = m.max(v);
+            }
+        }
+        for row in self.s.chunks_exact_mut(q) {
+            for ((v, &m), t) in row.iter_mut().zip(max.iter()).zip(sum.iter_mut()) {
+                *v = exp_f32((*v - m) * scale);
+                *t += *v as f64;
+            }
+        }
+        for (m, &t) in max.iter_mut().zip(sum.iter()) {
+            *m = (1.0 / t) as f32;
+        }
+        for row in self.s.chunks_exact_mut(q) {
+            for (v, &inv) in row.iter_mut().zip(max.iter()) {
+                *v *= inv;
+            }
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -344,6 +732,282 @@ mod conv_tests {
                 want.as_slice().expect("std"),
                 &[t, co],
                 crate::testing::Tolerance::abs(1e-6),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod fast_tests {
+    use super::*;
+    use crate::testing::{Tolerance, assert_close};
+    use ndarray::s;
+
+    fn lcg(seed: u32) -> impl FnMut() -> f32 {
+        let mut s = seed;
+        move || {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        }
+    }
+
+    fn rand2(rows: usize, cols: usize, seed: u32) -> Array2<f32> {
+        let mut r = lcg(seed);
+        Array2::from_shape_fn((rows, cols), |_| r())
+    }
+
+    /// A dense grid over [lo, hi] plus the points where the erf pieces meet.
+    fn grid(lo: f32, hi: f32, n: usize) -> Vec<f32> {
+        let mut xs: Vec<f32> = (0..=n).map(|i| lo + (hi - lo) * i as f32 / n as f32).collect();
+        for c in [0.0, ERF_SPLIT, ERF_ONE, 1e-30, 1e-6, 0.5, 1.0, 2.0, 3.0, 6.0, 30.0] {
+            for v in [c, -c, f32::from_bits(c.to_bits() + 1), -f32::from_bits(c.to_bits() + 1)] {
+                if v.is_finite() {
+                    xs.push(v);
+                }
+            }
+        }
+        xs
+    }
+
+    #[test]
+    fn erf_f32_within_1e7_of_libm() {
+        // The stated bound: max abs error <= 1e-7 vs libm's f64 erf (8.6e-8 measured on every
+        // f32 in [0, 6] by the `cpu_kernels erf` example; erf is odd, and ±1 beyond).
+        let mut worst = (0f64, 0f32);
+        for x in grid(-8.0, 8.0, 1_600_000) {
+            let e = (erf_f32(x) as f64 - libm::erf(x as f64)).abs();
+            if e > worst.0 {
+                worst = (e, x);
+            }
+        }
+        assert!(worst.0 <= 1e-7, "erf_f32: abs error {:.3e} at x = {}", worst.0, worst.1);
+        assert_eq!(erf_f32(0.0), 0.0);
+        assert_eq!(erf_f32(100.0), 1.0);
+        assert_eq!(erf_f32(-100.0), -1.0);
+        assert!(erf_f32(f32::NAN).is_nan());
+    }
+
+    #[test]
+    fn gelu_f32_matches_reference() {
+        // abs error <= 1.25e-7·max(1, |x|) (about one f32 ulp of the result; 1.19e-7 measured);
+        // relative error <= 5e-6 for x > -5, where 1 + erf is formed as erfc (3.3e-6 measured).
+        for x in grid(-20.0, 20.0, 1_000_000) {
+            let (got, want) = (gelu_f32(x) as f64, gelu(x) as f64);
+            let e = (got - want).abs();
+            assert!(
+                e <= 1.25e-7 * (x.abs() as f64).max(1.0),
+                "gelu_f32({x}) = {got}, want {want}"
+            );
+            if x > -5.0 && want != 0.0 {
+                assert!(
+                    e / want.abs() <= 5e-6,
+                    "gelu_f32({x}): rel error {:.3e}",
+                    e / want.abs()
+                );
+            }
+        }
+        assert_eq!(gelu_f32(0.0), 0.0);
+        assert_eq!(gelu_f32(1e4), 1e4);
+        assert_eq!(gelu_f32(-1e4), 0.0);
+    }
+
+    #[test]
+    fn exp_f32_within_2ulp() {
+        for x in grid(-87.0, 88.0, 1_000_000) {
+            if !(-87.0..=88.0).contains(&x) {
+                continue;
+            }
+            let want = (x as f64).exp();
+            let rel = (exp_f32(x) as f64 - want).abs() / want;
+            assert!(rel <= 2.0 * f32::EPSILON as f64, "exp_f32({x}): rel error {rel:.3e}");
+        }
+        assert!(exp_f32(-1000.0) < 2e-38 && exp_f32(-1000.0) > 0.0);
+    }
+
+    /// The definition, in f64.
+    fn naive(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Array2<f32> {
+        Array2::from_shape_fn((a.nrows(), b.ncols()), |(i, j)| {
+            (0..a.ncols()).map(|p| a[[i, p]] as f64 * b[[p, j]] as f64).sum::<f64>() as f32
+        })
+    }
+
+    #[test]
+    fn gemm_matches_definition_for_any_strides() {
+        for &(m, k, n) in &[(1, 1, 1), (7, 5, 3), (37, 129, 64), (64, 512, 33), (3, 300, 301)] {
+            let a = rand2(m, k, 1);
+            let w = rand2(n, k, 2); // a PyTorch [out, in] weight: b = wᵀ
+            let want = naive(a.view(), w.t());
+            let mut c = Array2::<f32>::zeros((m, n));
+            gemm(c.view_mut(), a.view(), w.t(), Accum::Replace).unwrap();
+            // abs 1e-5: f32 sums of <= 512 products of magnitude <= 0.25
+            let tol = Tolerance::abs(1e-5);
+            assert_close("gemm", c.as_slice().unwrap(), want.as_slice().unwrap(), &[m, n], tol);
+            // accumulate, into a strided (transposed) destination
+            let mut ct = Array2::<f32>::ones((n, m));
+            gemm(ct.view_mut().reversed_axes(), a.view(), w.t(), Accum::Add).unwrap();
+            let want1 = want.t().mapv(|v| v + 1.0);
+            let got1 = ct.as_standard_layout().to_owned();
+            assert_close(
+                "gemm add",
+                got1.as_slice().unwrap(),
+                want1.as_standard_layout().as_slice().unwrap(),
+                &[n, m],
+                tol,
+            );
+        }
+        // sliced operands (column blocks of a packed matrix, as attention uses them)
+        let qkv = rand2(11, 24, 3);
+        let (q, kk) = (qkv.slice(s![.., 0..8]), qkv.slice(s![.., 8..16]));
+        let mut sc = Array2::<f32>::zeros((11, 11));
+        gemm(sc.view_mut(), q, kk.t(), Accum::Replace).unwrap();
+        let want = naive(q, kk.t());
+        assert_close(
+            "gemm sliced",
+            sc.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[11, 11],
+            Tolerance::abs(1e-6),
+        );
+        // k = 0, empty outputs, bad shapes
+        let mut c = Array2::<f32>::ones((2, 3));
+        gemm(
+            c.view_mut(),
+            Array2::zeros((2, 0)).view(),
+            Array2::zeros((0, 3)).view(),
+            Accum::Replace,
+        )
+        .unwrap();
+        assert!(c.iter().all(|&v| v == 0.0));
+        gemm(
+            Array2::zeros((0, 3)).view_mut(),
+            Array2::zeros((0, 4)).view(),
+            Array2::zeros((4, 3)).view(),
+            Accum::Add,
+        )
+        .unwrap();
+        assert!(
+            gemm(
+                c.view_mut(),
+                Array2::zeros((2, 4)).view(),
+                Array2::zeros((5, 3)).view(),
+                Accum::Add
+            )
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn gemm_rows_split_is_bitwise_identical() {
+        // What lets the forward split tokens between threads without changing the result: the
+        // output rows of X·Wᵀ, or the output columns of W·Xᵀ (the fast forward's layout), cut
+        // into pieces of >= 16 (a 1-row product takes gemm's GEMV path, and one of <= 256 output
+        // values its dot-product kernels: other orders).
+        let (m, k, n) = (301, 1024, 96);
+        let a = rand2(m, k, 4);
+        let w = rand2(n, k, 5);
+        let mut full = Array2::<f32>::zeros((m, n));
+        gemm(full.view_mut(), a.view(), w.t(), Accum::Replace).unwrap();
+        let at = a.t().as_standard_layout().into_owned(); // Xᵀ [k, m]
+        let mut full_t = Array2::<f32>::zeros((n, m));
+        gemm(full_t.view_mut(), w.view(), at.view(), Accum::Replace).unwrap();
+        for cut in [16, 17, 64, 150, 151, 285] {
+            let mut parts = Array2::<f32>::zeros((m, n));
+            let (top, bottom) = parts.view_mut().split_at(Axis(0), cut);
+            gemm(top, a.slice(s![..cut, ..]), w.t(), Accum::Replace).unwrap();
+            gemm(bottom, a.slice(s![cut.., ..]), w.t(), Accum::Replace).unwrap();
+            assert_eq!(parts, full, "rows split at {cut}");
+            let mut parts = Array2::<f32>::zeros((n, m));
+            let (left, right) = parts.view_mut().split_at(Axis(1), cut);
+            gemm(left, w.view(), at.slice(s![.., ..cut]), Accum::Replace).unwrap();
+            gemm(right, w.view(), at.slice(s![.., cut..]), Accum::Replace).unwrap();
+            assert_eq!(parts, full_t, "columns split at {cut}");
+        }
+    }
+
+    #[test]
+    fn fused_passes_match_reference_ops() {
+        // feature-major [d, tokens]: the reference ops see the transpose
+        let (d, tokens) = (37, 19);
+        let xt = rand2(d, tokens, 6);
+        let bias = rand2(1, d, 7).row(0).to_owned();
+        let gamma = rand2(1, d, 8).row(0).mapv(|v| v + 1.0);
+        let beta = rand2(1, d, 9).row(0).to_owned();
+        let x_plus_b = &xt.t() + &bias; // [tokens, d]
+        let b = bias.as_slice().unwrap();
+        // bias + GELU
+        let mut got = xt.clone();
+        feature_bias_gelu(got.view_mut(), b);
+        let want = x_plus_b.mapv(gelu);
+        let got_t = got.t().as_standard_layout().into_owned();
+        assert_close(
+            "feature_bias_gelu",
+            got_t.as_slice().unwrap(),
+            want.as_standard_layout().as_slice().unwrap(),
+            &[tokens, d],
+            Tolerance::abs(1e-7),
+        );
+        // bias + LayerNorm (also on a column slice: rows not starting at the buffer's start)
+        let mut stats = vec![0f64; 2 * tokens];
+        let mut got = xt.clone();
+        feature_bias_layer_norm(
+            got.view_mut(),
+            b,
+            gamma.as_slice().unwrap(),
+            beta.as_slice().unwrap(),
+            1e-5,
+            &mut stats,
+        );
+        let want = layer_norm(x_plus_b.view(), gamma.view(), beta.view(), 1e-5);
+        let got_t = got.t().as_standard_layout().into_owned();
+        // abs 1e-6: the same formula, sums in another order
+        assert_close(
+            "feature_bias_layer_norm",
+            got_t.as_slice().unwrap(),
+            want.as_standard_layout().as_slice().unwrap(),
+            &[tokens, d],
+            Tolerance::abs(1e-6),
+        );
+        let mut part = xt.clone();
+        feature_bias_layer_norm(
+            part.slice_mut(s![.., 5..]),
+            b,
+            gamma.as_slice().unwrap(),
+            beta.as_slice().unwrap(),
+            1e-5,
+            &mut stats,
+        );
+        assert_eq!(part.slice(s![.., 5..]), got.slice(s![.., 5..]));
+        assert_eq!(part.slice(s![.., ..5]), xt.slice(s![.., ..5]));
+        // a non-contiguous view goes through a copy, same result
+        let mut tr = xt.t().to_owned(); // [tokens, d]; its transpose has column stride d
+        feature_bias_layer_norm(
+            tr.view_mut().reversed_axes(),
+            b,
+            gamma.as_slice().unwrap(),
+            beta.as_slice().unwrap(),
+            1e-5,
+            &mut stats,
+        );
+        assert_eq!(tr.t(), got);
+        // bias add
+        let mut got = xt.clone();
+        add_feature_bias(got.view_mut(), b);
+        assert_eq!(got.t(), x_plus_b);
+        // scale + softmax over keys, scores [keys, queries]
+        for (keys, queries) in [(3, 1), (16, 5), (37, 16), (301, 40)] {
+            let st = rand2(keys, queries, 10).mapv(|v| 40.0 * v);
+            let mut got = st.clone();
+            let (mut mx, mut sum) = (vec![0f32; queries], vec![0f64; queries]);
+            scaled_softmax_columns(got.as_slice_mut().unwrap(), queries, 0.125, &mut mx, &mut sum);
+            let mut want = st.t().mapv(|v| v * 0.125); // [queries, keys]
+            softmax_rows_inplace(want.view_mut());
+            let got_t = got.t().as_standard_layout().into_owned();
+            assert_close(
+                "scaled_softmax_columns",
+                got_t.as_slice().unwrap(),
+                want.as_standard_layout().as_slice().unwrap(),
+                &[queries, keys],
+                Tolerance::abs(1e-7),
             );
         }
     }

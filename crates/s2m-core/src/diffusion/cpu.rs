@@ -4,6 +4,7 @@ use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis, s};
 
 use super::step::{apply, cfg, coefs};
 use super::{SampleRequest, Sampler};
+use crate::mdm::Workspace;
 use crate::{Error, Result};
 
 /// An x0-predicting denoiser: `x0̂ = f(x_t, t, prosody)` for a batch. A zero prosody row is the
@@ -12,6 +13,31 @@ pub trait Denoise {
     /// `x_t [B, N, motion_dim]`, original timestep `t`, `prosody [B, prosody_dim]` →
     /// x0̂ `[B, N, motion_dim]`.
     fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>>;
+    /// [`Denoise::denoise`] into `out` (`B·N·motion_dim` values, row-major), with scratch
+    /// buffers in `ws` that the sampler keeps between steps. The default calls `denoise` and
+    /// copies; [`crate::mdm::Mdm`] allocates nothing once `ws` has seen the shape.
+    fn denoise_into(
+        &self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+        ws: &mut Workspace,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let _ = ws;
+        let y = self.denoise(x_t, t, prosody)?;
+        if y.shape() != x_t.shape() || out.len() != y.len() {
+            return Err(Error::Backend(format!(
+                "denoiser returned shape {:?} at t = {t}, expected {:?}",
+                y.shape(),
+                x_t.shape()
+            )));
+        }
+        for (o, &v) in out.iter_mut().zip(y.iter()) {
+            *o = v;
+        }
+        Ok(())
+    }
     /// Values per motion frame (129).
     fn motion_dim(&self) -> usize;
     /// Length E of a prosody embedding.
@@ -21,6 +47,16 @@ pub trait Denoise {
 impl Denoise for crate::mdm::Mdm {
     fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
         self.forward(x_t, t, prosody)
+    }
+    fn denoise_into(
+        &self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+        ws: &mut Workspace,
+        out: &mut [f32],
+    ) -> Result<()> {
+        self.forward_into(ws, x_t, t, prosody, out)
     }
     fn motion_dim(&self) -> usize {
         self.cfg.motion_dim
@@ -36,12 +72,17 @@ impl Denoise for crate::mdm::Mdm {
 #[derive(Debug)]
 pub struct CpuSampler<'m, D: Denoise + ?Sized = crate::mdm::Mdm> {
     denoiser: &'m D,
+    /// The denoiser's activation buffers, kept between steps and between `sample` calls.
+    ws: Workspace,
 }
 
 impl<'m, D: Denoise + ?Sized> CpuSampler<'m, D> {
     /// A sampler over `denoiser` (typically [`crate::mdm::Mdm`]).
     pub fn new(denoiser: &'m D) -> Self {
-        Self { denoiser }
+        Self {
+            denoiser,
+            ws: Workspace::new(),
+        }
     }
 }
 
@@ -66,6 +107,8 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
         }
         let mut x0 = vec![0f32; per];
         let mut z = vec![0f32; per];
+        // x0̂ of all `rows` sequences, written by the denoiser every step (no per-step allocation).
+        let mut out = vec![0f32; rows * per];
 
         for j in (0..steps).rev() {
             let t = req.schedule.timesteps[j];
@@ -81,17 +124,8 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                     *o = v;
                 }
             }
-            let out = self.denoiser.denoise(x_in.view(), t, prosody.view())?;
-            if out.shape() != [rows, frames, dim] {
-                return Err(Error::Backend(format!(
-                    "denoiser returned shape {:?} at t = {t}, expected [{rows}, {frames}, {dim}]",
-                    out.shape()
-                )));
-            }
-            let out = out.as_standard_layout();
-            let out = out
-                .as_slice()
-                .ok_or_else(|| Error::Backend("non-contiguous denoiser output".into()))?;
+            self.denoiser
+                .denoise_into(x_in.view(), t, prosody.view(), &mut self.ws, &mut out)?;
             let c = coefs(req.schedule, req.kind, j);
             for b in 0..batch {
                 let cond = &out[b * per..(b + 1) * per];
