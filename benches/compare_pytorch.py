@@ -39,6 +39,18 @@ CLI vs PyTorch batched for the same noise and prosody, bar 1e-4 (SPEC §9); a ru
 exits 1 after printing everything. Peak resident memory (`/usr/bin/time -v` "Maximum resident
 set size", else the kernel's ru_maxrss of the child: the same number) of `s2m generate` on 10 s
 and on 10 min of audio (windowed), paper model, DDIM-2, CPU.
+
+ECAPA encoder vs PyTorch (`--ecapa-only` runs just this; `--no-ecapa` skips it): the prosody
+encoder alone (SeamlessExpressive's ECAPA-TDNN at its base size, the model file's
+`prosody_encoder.*`) on the fbank of the same 10 s clip (998 frames). s2m: the example
+`crates/s2m-core/examples/ecapa_timing.rs` (`cargo build --release -p s2m-core --example
+ecapa_timing`) loads the model file, computes fbank + gcmvn, writes that input as .npy, and
+times `EcapaTdnn::forward_with` (fast path, in an n-thread rayon pool) and `forward_reference`
+(the ndarray path it replaced, with MATMUL_NUM_THREADS = n), best of `--ecapa-reps`. PyTorch:
+`s2m_export.ecapa_tdnn.ECAPA_TDNN` with the same weights (`export.load`), on that same input,
+`torch.set_num_threads(n)`, `torch.inference_mode()`, 2 warm-up calls, best of `--ecapa-reps`.
+The two alternate `--repeats` times per thread count (best over all). Agreement: rel L2 of the
+prosody vectors vs PyTorch, bar 1e-4.
 """
 
 from __future__ import annotations
@@ -61,6 +73,8 @@ ROOT = Path(__file__).resolve().parent.parent
 VENV = ROOT / ".venv"
 VENV_PY = VENV / "bin" / "python"
 CLI = ROOT / "target" / "release" / "s2m"
+ECAPA_BIN = ROOT / "target" / "release" / "examples" / "ecapa_timing"
+ECAPA_BAR = 1e-4  # prosody vector vs PyTorch, rel L2
 
 FRAMES = 300  # 10 s at 30 fps: one window of the paper config
 SECONDS = 10.0
@@ -78,7 +92,7 @@ FALLBACK_THREAD_VARS = ("MATMUL_NUM_THREADS", "RAYON_NUM_THREADS")
 # set-up checks
 
 
-def preflight() -> None:
+def preflight(need_cli: bool = True, need_ecapa: bool = True) -> None:
     """Re-run under the repository's venv; say what is missing and exit 2 without it."""
     missing = []
     if not VENV_PY.exists():
@@ -92,8 +106,10 @@ def preflight() -> None:
                 __import__(mod)
             except ImportError as e:
                 missing.append(f"python module {mod} in {VENV} ({e}; `.venv/bin/pip install -e weights-export`)")
-    if not CLI.exists():
+    if need_cli and not CLI.exists():
         missing.append(f"{CLI} (the release binary: cargo build --release -p s2m-cli)")
+    if need_ecapa and not ECAPA_BIN.exists():
+        missing.append(f"{ECAPA_BIN} (cargo build --release -p s2m-core --example ecapa_timing)")
     if missing:
         print("compare_pytorch.py: missing:", file=sys.stderr)
         for m in missing:
@@ -119,6 +135,12 @@ def sh(*cmd: str) -> str:
         return ""
 
 
+def mtime(path: Path) -> str:
+    if not path.exists():
+        return "missing"
+    return datetime.datetime.fromtimestamp(path.stat().st_mtime).strftime("%Y-%m-%d %H:%M:%S")
+
+
 def machine() -> dict:
     lscpu = sh("lscpu")
     field = lambda k: next((l.split(":", 1)[1].strip() for l in lscpu.splitlines() if l.startswith(k + ":")), "?")
@@ -134,7 +156,8 @@ def machine() -> dict:
         "git_head": sh("git", "rev-parse", "--short", "HEAD"),
         "git_diff_shortstat": sh("git", "diff", "--shortstat") or "clean",
         "git_diff_files": sh("git", "diff", "--name-only").split(),
-        "binary_mtime": datetime.datetime.fromtimestamp(CLI.stat().st_mtime).strftime("%Y-%m-%d %H:%M:%S"),
+        "binary_mtime": mtime(CLI),
+        "ecapa_binary_mtime": mtime(ECAPA_BIN),
     }
 
 
@@ -317,6 +340,117 @@ def summarise(times: dict[int, float]) -> dict:
     }
 
 
+# ---------------------------------------------------------------------------------------------
+# ECAPA encoder alone
+
+
+def ecapa_s2m(model_path: Path, audio: Path, out: Path, n: int, reps: int, reference: bool) -> dict:
+    """One run of the `ecapa_timing` example at n threads: {path: {best_ms, median_ms, cpu_best_ms}}."""
+    env = dict(os.environ, RAYON_NUM_THREADS=str(n), MATMUL_NUM_THREADS=str(n))
+    if not reference:
+        env["S2M_SKIP_REFERENCE"] = "1"
+    p = subprocess.run([str(ECAPA_BIN), str(model_path), str(audio), str(out), str(reps), str(n)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, check=False)
+    if p.returncode != 0:
+        raise RuntimeError(f"ecapa_timing failed ({p.returncode}):\n{p.stderr}")
+    rows = {}
+    for line in p.stdout.splitlines():
+        kv = dict(f.split("=", 1) for f in line.split()[1:] if "=" in f)
+        if "path" in kv:
+            rows[kv["path"]] = {k: float(kv[k]) for k in ("best_ms", "median_ms", "cpu_best_ms")}
+    return rows
+
+
+def ecapa_torch(enc, x, n: int, reps: int) -> tuple[float, float, float, object]:
+    """PyTorch ECAPA_TDNN forward at n threads: best ms, median ms, best CPU ms, the vector."""
+    import torch
+
+    torch.set_num_threads(n)
+    ts, cpu = [], []
+    with torch.inference_mode():
+        for _ in range(2):
+            e = enc(x)
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            e = enc(x)
+            ts.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.process_time() - c0) * 1e3)
+    ts.sort()
+    return ts[0], ts[len(ts) // 2], min(cpu), e[0].numpy()
+
+
+def ecapa_compare(model, model_path: Path, audio: Path, work: Path, threads: list[int], repeats: int,
+                  reps: int) -> tuple[list[dict], list[dict], bool]:
+    """The ECAPA table: per thread count, PyTorch eager vs s2m fast vs s2m reference (the
+    path before the fast one), implementations alternating `repeats` times."""
+    import numpy as np
+    import torch
+
+    out = work / "ecapa"
+    out.mkdir(exist_ok=True)
+    ecapa_s2m(model_path, audio, out, 1, 1, reference=False)  # writes the input; warms the page cache
+    x_np = np.load(out / "fbank_normed.npy")
+    x = torch.from_numpy(x_np).unsqueeze(0)
+    enc = model.prosody_encoder.eval()
+    print(f"ECAPA encoder: {x_np.shape[0]} fbank frames; best of {reps} forwards, {repeats} alternating "
+          f"rounds (PyTorch, then s2m) per thread count", flush=True)
+    rows, vectors = [], {}
+    for n in threads:
+        best = {k: [float("inf")] * 3 for k in ("torch", "fast", "fast-fresh-workspace", "reference")}
+        load = []
+        for r in range(repeats):
+            load.append(os.getloadavg()[0])
+            tb, tm, tc, e = ecapa_torch(enc, x, n, reps)
+            vectors[f"torch_t{n}"] = e
+            best["torch"] = [min(a, b) for a, b in zip(best["torch"], (tb, tm, tc))]
+            # the reference path is slow and only the "before" column: its first round only
+            s = ecapa_s2m(model_path, audio, out, n, reps, reference=(r == 0))
+            for path in ("fast", "fast-fresh-workspace", "reference"):
+                if path in s:
+                    v = s[path]
+                    best[path] = [min(a, b) for a, b in zip(best[path], (v["best_ms"], v["median_ms"], v["cpu_best_ms"]))]
+            vectors[f"fast_t{n}"] = np.load(out / "prosody_fast.npy")
+            if r == 0:
+                vectors[f"reference_t{n}"] = np.load(out / "prosody_reference.npy")
+        load.append(os.getloadavg()[0])
+        row = {"threads": n, "torch_ms": best["torch"][0], "torch_median_ms": best["torch"][1],
+               "torch_cpu_ms": best["torch"][2], "fast_ms": best["fast"][0], "fast_median_ms": best["fast"][1],
+               "fast_cpu_ms": best["fast"][2], "fresh_ms": best["fast-fresh-workspace"][0],
+               "fresh_ratio": best["fast-fresh-workspace"][0] / best["torch"][0],
+               "reference_ms": best["reference"][0],
+               "reference_cpu_ms": best["reference"][2], "load_min": min(load), "load_max": max(load)}
+        row["fast_ratio"] = row["fast_ms"] / row["torch_ms"]
+        row["reference_ratio"] = row["reference_ms"] / row["torch_ms"]
+        rows.append(row)
+        print(f"  {n} thread(s): PyTorch {row['torch_ms']:.1f} ms, s2m {row['fast_ms']:.1f} ms "
+              f"({row['fast_ratio']:.2f}×), s2m reference path {row['reference_ms']:.1f} ms", flush=True)
+    print()
+    print("| threads | PyTorch eager ms | s2m ms (`forward_with`) | s2m / PyTorch | s2m `forward` ms (fresh workspace) "
+          "| that / PyTorch | s2m reference path ms (before) | reference / PyTorch | CPU-ms PyTorch / s2m | load average |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for r in rows:
+        print(f"| {r['threads']} | {r['torch_ms']:.1f} | **{r['fast_ms']:.1f}** | **{r['fast_ratio']:.2f}×** | "
+              f"{r['fresh_ms']:.1f} | {r['fresh_ratio']:.2f}× | "
+              f"{r['reference_ms']:.1f} | {r['reference_ratio']:.2f}× | {r['torch_cpu_ms']:.0f} / {r['fast_cpu_ms']:.0f} | "
+              f"{r['load_min']:.1f}–{r['load_max']:.1f} |")
+    print("ms: best forward (median in the JSON). `forward_with` keeps one workspace between calls; "
+          "`forward` (what `Model::prosody` calls) allocates it per call. CPU-ms: best CPU time of one "
+          "forward (all threads; `forward_with` for s2m).")
+    checks, failed = [], False
+    n0 = threads[0]
+    pairs = [(f"s2m fast ({n} thr.) vs PyTorch ({n} thr.)", f"fast_t{n}", f"torch_t{n}", ECAPA_BAR) for n in threads]
+    pairs.append((f"s2m reference path vs PyTorch ({n0} thr.)", f"reference_t{n0}", f"torch_t{n0}", ECAPA_BAR))
+    pairs += [(f"s2m fast {n} thr. vs {n0} thr.", f"fast_t{n}", f"fast_t{n0}", None) for n in threads[1:]]
+    print(f"agreement of the prosody vector (rel L2; bar {ECAPA_BAR:g}):")
+    for name, a, b, bar in pairs:
+        r = rel_l2(vectors[a], vectors[b])
+        bad = bar is not None and not r <= bar
+        failed |= bad
+        print(f"  {name}: {r:.2e}{'  OVER THE BAR' if bad else ''}")
+        checks.append({"name": name, "rel_l2": r, "bar": bar})
+    return rows, checks, failed
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", default="2,1", help="thread counts to run, comma-separated (default 2,1)")
@@ -328,8 +462,11 @@ def main() -> int:
                     help="model size (default paper; demo is a quick check of the script)")
     ap.add_argument("--gpu-software", action="store_true",
                     help="take the GPU rows on a software adapter too (checks the GPU path, times nothing useful)")
+    ap.add_argument("--ecapa-only", action="store_true", help="only the ECAPA encoder comparison")
+    ap.add_argument("--no-ecapa", action="store_true", help="skip the ECAPA encoder comparison")
+    ap.add_argument("--ecapa-reps", type=int, default=7, help="ECAPA forwards per round; the best counts")
     args = ap.parse_args()
-    preflight()
+    preflight(need_cli=not args.ecapa_only, need_ecapa=not args.no_ecapa)
 
     import numpy as np
     import torch
@@ -342,7 +479,7 @@ def main() -> int:
     print(f"machine: {info['cpu']}, {info['cpus']} CPUs ({info['sockets']} socket × {info['cores_per_socket']} cores), "
           f"kernel {info['kernel']}, load average at start {info['load_avg_start'][0]:.2f}")
     print(f"repository: HEAD {info['git_head']}, uncommitted: {info['git_diff_shortstat']}; "
-          f"target/release/s2m built {info['binary_mtime']}")
+          f"target/release/s2m built {info['binary_mtime']}, ecapa_timing built {info['ecapa_binary_mtime']}")
     print(f"torch {torch.__version__}; s2m thread variables set: {', '.join(tvars)}")
     print()
 
@@ -359,6 +496,19 @@ def main() -> int:
         cfg = model.cfg.denoiser
         audio = work / "speech10s.wav"
         write_wav(audio, speech_like(SECONDS))
+        failed = False
+        if not args.no_ecapa:
+            rows_e, checks_e, bad = ecapa_compare(model, model_path, audio, work, threads, args.repeats,
+                                                  args.ecapa_reps)
+            results["ecapa"] = {"rows": rows_e, "checks": checks_e}
+            failed |= bad
+            print()
+        if args.ecapa_only:
+            info["load_avg_end"] = os.getloadavg()
+            print(f"load average at the end {info['load_avg_end'][0]:.2f}")
+            if args.json:
+                args.json.write_text(json.dumps(results, indent=2, default=str))
+            return 1 if failed else 0
         e_path = work / "prosody.npy"
         run_cli(["prosody", str(audio), "--model", str(model_path), "-o", str(e_path)])
         e_np = np.load(e_path).astype(np.float32)
@@ -470,7 +620,6 @@ def main() -> int:
         # --- agreement ---------------------------------------------------------------------------
         print()
         print(f"agreement (rel L2 of the motion, same noise and prosody; bar {BAR:g}):")
-        failed = False
         n0 = threads[0]
         checks = []
         for k in (K_HI, K_SAMPLE):

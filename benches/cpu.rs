@@ -10,9 +10,8 @@
 //!   encoder at SeamlessExpressive's base size on 10 s.
 //!
 //! The paper configuration runs with `S2M_BENCH_PAPER=1` (a DDIM-50 sample is tens of seconds on
-//! 2 cores). Models get random weights from `s2m_core::testing` (fixed seeds). Thread counts
-//! follow `RAYON_NUM_THREADS` (the denoiser) and `MATMUL_NUM_THREADS` (the ECAPA encoder's
-//! matrixmultiply), as ARCHITECTURE.md says.
+//! 2 cores). Models get random weights from `s2m_core::testing` (fixed seeds). The thread count
+//! follows `RAYON_NUM_THREADS` (the denoiser and the ECAPA encoder), as ARCHITECTURE.md says.
 //!
 //! `S2M_BENCH_PAPER=1 cargo bench --bench cpu` — BENCHMARKS.md has the numbers.
 
@@ -20,9 +19,9 @@ mod common;
 
 use std::hint::black_box;
 
-use common::{Inputs, SAMPLE_K, STEP_KS, Timings, sample_id};
+use common::Timings;
 use criterion::Criterion;
-use s2m_core::diffusion::{CpuSampler, Sampler};
+use s2m_core::diffusion::CpuSampler;
 use s2m_core::testing::{Rng, ecapa_base_config, random_ecapa, random_mdm};
 
 /// Speech-like test audio: a gliding tone with a 4 Hz envelope plus a little noise, 16 kHz.
@@ -70,21 +69,7 @@ fn bench_sampling(c: &mut Criterion, timings: &Timings) -> Vec<String> {
         let mdm = random_mdm(case.cfg.clone(), 7);
         let mut sampler = CpuSampler::new(&mdm);
         let name = format!("cpu/{}", case.name);
-        let mut g = c.benchmark_group(&name);
-        common::configure(&mut g, &case);
-        for k in [STEP_KS[0], STEP_KS[1], SAMPLE_K] {
-            let inputs = Inputs::new(case.cfg.prosody_dim, k);
-            let req = inputs.request();
-            let id = sample_id(k);
-            let key = format!("{name}/{id}");
-            g.bench_function(&id, |b| {
-                timings.iter(b, &key, || {
-                    let x = sampler.sample(black_box(&req)).expect("sample");
-                    black_box(x[[0, 0, 0]]);
-                })
-            });
-        }
-        g.finish();
+        common::bench_loop(c, timings, &name, &case, &mut sampler);
         groups.push(name);
     }
     groups

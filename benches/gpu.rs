@@ -19,10 +19,9 @@
 
 mod common;
 
-use std::hint::black_box;
 use std::sync::Arc;
 
-use common::{Inputs, SAMPLE_K, STEP_KS, Timings, sample_id};
+use common::{Inputs, Timings};
 use criterion::Criterion;
 use s2m_core::diffusion::Sampler;
 use s2m_core::testing::random_mdm;
@@ -56,21 +55,7 @@ fn main() {
         let warm = Inputs::new(case.cfg.prosody_dim, 1);
         sampler.sample(&warm.request()).expect("warm-up sample");
         let name = format!("gpu/{}", case.name);
-        let mut g = c.benchmark_group(&name);
-        common::configure(&mut g, &case);
-        for k in [STEP_KS[0], STEP_KS[1], SAMPLE_K] {
-            let inputs = Inputs::new(case.cfg.prosody_dim, k);
-            let req = inputs.request();
-            let id = sample_id(k);
-            let key = format!("{name}/{id}");
-            g.bench_function(&id, |b| {
-                timings.iter(b, &key, || {
-                    let x = sampler.sample(black_box(&req)).expect("sample");
-                    black_box(x[[0, 0, 0]]);
-                })
-            });
-        }
-        g.finish();
+        common::bench_loop(&mut c, &timings, &name, &case, &mut sampler);
         groups.push(name);
     }
     c.final_summary();

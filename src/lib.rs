@@ -121,7 +121,7 @@ impl Generator {
             let sampler = s2m_gpu::GpuSampler::new(std::sync::Arc::new(ctx), &model.denoiser)?;
             Ok((Box::new(sampler), description))
         };
-        let cpu_description = "CPU (s2m-core: gemm denoiser, ndarray ECAPA)".to_string();
+        let cpu_description = "CPU (s2m-core, gemm kernels)".to_string();
         let (backend, description) = match device {
             Device::Cpu => (Backend::Cpu, cpu_description),
             Device::Gpu => {
@@ -211,8 +211,11 @@ impl Generator {
             }
         };
         match result {
-            Err(s2m_core::Error::Backend(msg)) if self.auto => {
-                log::warn!("device auto: the GPU failed while sampling ({msg}); continuing on the CPU");
+            Err(e @ s2m_core::Error::Sampler { .. }) if self.auto => {
+                log::warn!(
+                    "device auto: the GPU failed while sampling ({}); continuing on the CPU",
+                    error_chain(&e)
+                );
                 self.backend = Backend::Cpu;
                 self.description = "CPU (s2m-core; GPU failed)".into();
                 self.generate(input, opts)
@@ -220,6 +223,18 @@ impl Generator {
             other => Ok(other?),
         }
     }
+}
+
+/// An error and its causes on one line, joined by ": ".
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
 }
 
 enum StreamSampler<'g> {

@@ -34,19 +34,15 @@ fn require_gpu(test: &str) {
     }
 }
 
-/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests
-/// (`--include-ignored` or `--ignored`) and an adapter must exist.
+/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests and an adapter
+/// must exist (the shared check, `testing::gpu_tests_run_when_required`).
 #[test]
 fn gpu_tests_run_when_required() {
-    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
-        return;
-    }
-    let args: Vec<String> = std::env::args().collect();
-    assert!(
-        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
-        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
-    );
-    require_gpu("gpu_tests_run_when_required");
+    s2m::core::testing::gpu_tests_run_when_required(|| {
+        GpuContext::new(AdapterPolicy::AllowSoftware)
+            .map(drop)
+            .map_err(|e| e.to_string())
+    });
 }
 
 #[test]

@@ -8,10 +8,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use ndarray::{Array3, s};
 use s2m::core::Error as CoreError;
+use s2m::core::diffusion::CpuSampler;
 use s2m::core::diffusion::SamplerKind;
 use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
 use s2m::core::testing::fixtures_dir;
-use s2m::core::windowed::{Progress, WindowOptions};
+use s2m::core::windowed::{Progress, Streamer, WindowOptions};
 use s2m::{Device, Generator};
 
 fn tiny() -> Model {
@@ -37,29 +38,50 @@ fn ddim(steps: usize) -> GenerateOptions {
 
 #[test]
 fn audio_that_fits_one_window_is_unchanged_by_the_windowing_code() {
-    // The single-window result must not depend on the window settings as long as it fits.
-    let audio = speech(1.5); // 45 frames < 64
+    // `generate` samples short audio in one call, without the windowing code; the `Streamer`
+    // fed the same audio in pieces (its `finish` samples the one window) must give the same
+    // motion bit for bit, whatever window settings it fits under.
+    let model = tiny();
+    let audio = speech(1.5); // 45 frames < 50 <= 64
     let input = AudioInput::Samples {
         samples: &audio,
         sample_rate: 16_000,
     };
-    let mut g = Generator::new(tiny(), Device::Cpu).unwrap();
-    let a = g.generate(&input, &ddim(4)).unwrap();
-    let b = g
-        .generate(
-            &input,
-            &GenerateOptions {
-                window: WindowOptions {
-                    window: Some(50),
-                    overlap: 10,
-                    crossfade: 4,
-                },
-                ..ddim(4)
+    let mut sampler = CpuSampler::new(&model.denoiser);
+    let whole = s2m::core::pipeline::generate(&model, &input, &ddim(4), &mut sampler).unwrap();
+    assert_eq!(whole.frames(), 45);
+    for window in [None, Some(50)] {
+        let opts = GenerateOptions {
+            window: WindowOptions {
+                window,
+                overlap: 10,
+                crossfade: 4,
             },
-        )
-        .unwrap();
-    assert_eq!(a.data, b.data);
-    assert_eq!(a.frames(), 45);
+            ..ddim(4)
+        };
+        let mut streamer = Streamer::new(&model, &opts).unwrap();
+        let mut chunks = Vec::new();
+        for piece in audio.chunks(7001) {
+            streamer
+                .push(piece, &mut sampler, &mut |c| {
+                    chunks.push(c);
+                    Ok(())
+                })
+                .unwrap();
+        }
+        assert!(
+            chunks.is_empty(),
+            "{window:?}: a window was sampled before the audio ended"
+        );
+        streamer
+            .finish(&mut sampler, &mut |c| {
+                chunks.push(c);
+                Ok(())
+            })
+            .unwrap();
+        let streamed = s2m::core::windowed::collect(&chunks, 1, 129);
+        assert_eq!(streamed, whole.data, "{window:?}");
+    }
 }
 
 #[test]

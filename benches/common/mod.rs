@@ -15,11 +15,11 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use criterion::Bencher;
 use criterion::measurement::WallTime;
+use criterion::{Bencher, Criterion};
 use ndarray::Array2;
 use s2m_core::config::DenoiserConfig;
-use s2m_core::diffusion::{Noise, SampleRequest, SamplerKind, SpacedSchedule, Spacing};
+use s2m_core::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, Spacing};
 use s2m_core::testing::{Rng, paper_config, tiny_config};
 
 /// Motion frames per sample: 10 s at 30 fps.
@@ -186,4 +186,24 @@ pub fn configure(group: &mut criterion::BenchmarkGroup<'_, WallTime>, case: &Cas
     } else {
         group.measurement_time(Duration::from_secs(5));
     }
+}
+
+/// One criterion group `name` timing `sampler.sample` at K = 2, 10 and 50 for `case` (the
+/// sampler built and warmed outside the timed region); each call's time also goes to `timings`.
+pub fn bench_loop(c: &mut Criterion, timings: &Timings, name: &str, case: &Case, sampler: &mut dyn Sampler) {
+    let mut g = c.benchmark_group(name);
+    configure(&mut g, case);
+    for k in [STEP_KS[0], STEP_KS[1], SAMPLE_K] {
+        let inputs = Inputs::new(case.cfg.prosody_dim, k);
+        let req = inputs.request();
+        let id = sample_id(k);
+        let key = format!("{name}/{id}");
+        g.bench_function(&id, |b| {
+            timings.iter(b, &key, || {
+                let x = sampler.sample(std::hint::black_box(&req)).expect("sample");
+                std::hint::black_box(x[[0, 0, 0]]);
+            })
+        });
+    }
+    g.finish();
 }

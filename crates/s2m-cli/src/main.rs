@@ -315,6 +315,13 @@ fn run(cli: Cli) -> Result<()> {
             downmix,
         } => {
             let model = load_model(model.as_deref())?;
+            // Audio the encoder would refuse is refused from the header, before decoding.
+            let info = s2m::core::audio::probe_audio(&audio)?;
+            if let Some(frames) = info.frames {
+                let n16 = u128::from(frames) * u128::from(s2m::core::audio::SAMPLE_RATE) / u128::from(info.sample_rate);
+                s2m::core::pipeline::check_encoder_length(u64::try_from(n16).unwrap_or(u64::MAX))
+                    .with_context(|| audio.display().to_string())?;
+            }
             let wave = s2m::core::audio::read_audio(&audio, downmix.into())?;
             // Read errors name the file already; the resampling and content checks do not.
             let e = s2m::core::audio::resample_to_16k(&wave)

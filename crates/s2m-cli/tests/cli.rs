@@ -450,21 +450,15 @@ fn eta_without_ddim_is_a_usage_error() {
     assert!(!out.exists());
 }
 
-/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests
-/// (`--include-ignored` or `--ignored`) and an adapter must exist.
+/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests and an adapter
+/// must exist (the shared check, `testing::gpu_tests_run_when_required`).
 #[test]
 fn gpu_tests_run_when_required() {
-    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
-        return;
-    }
-    let args: Vec<String> = std::env::args().collect();
-    assert!(
-        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
-        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
-    );
-    if let Err(e) = s2m::gpu::GpuContext::new(s2m::gpu::AdapterPolicy::AllowSoftware) {
-        panic!("S2M_REQUIRE_GPU=1 but no GPU adapter: {e}");
-    }
+    s2m::core::testing::gpu_tests_run_when_required(|| {
+        s2m::gpu::GpuContext::new(s2m::gpu::AdapterPolicy::AllowSoftware)
+            .map(drop)
+            .map_err(|e| e.to_string())
+    });
 }
 
 /// GPU vs CPU whole samples through the binary (NMSE of the motion). SPEC §9's contract, 1e-6,

@@ -30,6 +30,14 @@ pub const MAX_CONV_SPAN: usize = 1 << 16;
 /// Largest `motion.fps` accepted (mocap runs at up to a few hundred).
 pub const MAX_FPS: u32 = 1000;
 
+/// Largest `|diffusion.guidance_scale|` accepted (MDM uses 2.5; beyond a few tens the guided
+/// x0 is noise, and near f32::MAX it overflows to NaN inside the sampler).
+pub const MAX_GUIDANCE_SCALE: f32 = 1000.0;
+
+/// Largest `|motion_mean|` and `motion_std` value accepted (radians; real statistics are below
+/// 10), so that `x0 · std + mean` stays far from f32 overflow ([`check_motion_stats`]).
+pub const MAX_MOTION_STAT: f32 = 1.0e4;
+
 /// Everything needed to run a model file, as stored in its metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -313,8 +321,27 @@ impl ModelConfig {
                 self.diffusion.steps, d.max_len
             )));
         }
-        Ok(())
+        // T <= max_len <= MAX_PE_ROWS by now: building the schedule is cheap.
+        self.diffusion.check_schedule()
     }
+}
+
+/// The motion normalisation statistics of a model file (`motion_mean`, `motion_std`, one value
+/// per motion dimension): finite, `|mean| <= MAX_MOTION_STAT`, `0 <= std <= MAX_MOTION_STAT`,
+/// so that denormalising a finite x0 cannot overflow. Errors name the file and the tensor.
+pub fn check_motion_stats(file: &str, mean: &[f32], std: &[f32]) -> Result<()> {
+    for (name, values, lo) in [("motion_mean", mean, -MAX_MOTION_STAT), ("motion_std", std, 0.0)] {
+        if let Some((i, v)) = values
+            .iter()
+            .enumerate()
+            .find(|&(_, &v)| !(lo..=MAX_MOTION_STAT).contains(&v))
+        {
+            return Err(Error::Weights(format!(
+                "{file}: tensor `{name}` has {v:?} at index {i}; motion statistics must be in [{lo:?}, {MAX_MOTION_STAT:?}] (radians)"
+            )));
+        }
+    }
+    Ok(())
 }
 
 impl AudioConfig {
@@ -527,13 +554,45 @@ impl DiffusionConfig {
         if !(self.max_beta > 0.0 && self.max_beta < 1.0) {
             return Err(bad(format!("diffusion.max_beta = {} must be in (0, 1)", self.max_beta)));
         }
-        if !self.guidance_scale.is_finite() {
+        if !(self.guidance_scale.is_finite() && self.guidance_scale.abs() <= MAX_GUIDANCE_SCALE) {
             return Err(bad(format!(
-                "diffusion.guidance_scale = {} must be finite",
+                "diffusion.guidance_scale = {:?} must be finite and at most {MAX_GUIDANCE_SCALE} in magnitude",
                 self.guidance_scale
             )));
         }
         Ok(())
+    }
+
+    /// The cosine schedule of T steps, `cosine_s` and `max_beta` must be one the samplers can
+    /// use: every β in (0, 1] and every derived array finite (a huge `cosine_s` flattens ᾱ and
+    /// makes β₀ = 0). Call after T is known to be bounded (by `denoiser.max_len`).
+    fn check_schedule(&self) -> Result<()> {
+        let betas = crate::diffusion::schedule::cosine_betas_with(self.steps, self.cosine_s, self.max_beta);
+        let why = match crate::diffusion::schedule::ScheduleArrays::from_betas(betas) {
+            Err(Error::InvalidArgument(m)) => m,
+            Err(e) => e.to_string(),
+            Ok(a) => {
+                let arrays = [
+                    ("alphas_cumprod", &a.alphas_cumprod),
+                    ("posterior_mean_coef1", &a.posterior_mean_coef1),
+                    ("posterior_mean_coef2", &a.posterior_mean_coef2),
+                    ("sqrt_recip_alphas_cumprod", &a.sqrt_recip_alphas_cumprod),
+                    ("sqrt_recipm1_alphas_cumprod", &a.sqrt_recipm1_alphas_cumprod),
+                    ("posterior_variance", &a.posterior_variance),
+                ];
+                match arrays
+                    .iter()
+                    .find_map(|(n, v)| v.iter().position(|x| !x.is_finite()).map(|i| (n, i, v[i])))
+                {
+                    None => return Ok(()),
+                    Some((n, i, x)) => format!("{n}[{i}] = {x}"),
+                }
+            }
+        };
+        Err(bad(format!(
+            "diffusion.cosine_s = {:?} (with max_beta = {:?}, steps = {}) gives an unusable cosine schedule: {why}",
+            self.cosine_s, self.max_beta, self.steps
+        )))
     }
 }
 
@@ -717,6 +776,59 @@ pub(crate) mod tests {
         let mut c = tiny_json();
         c["motion"]["fps"] = u32::MAX.into();
         assert!(err_of(&c).contains("motion.fps = 4294967295"), "{}", err_of(&c));
+    }
+
+    #[test]
+    fn sampling_constants_that_cannot_work_are_refused_naming_the_field() {
+        for g in [3.0e38, -2000.0, f64::from(MAX_GUIDANCE_SCALE) * 1.5] {
+            let mut c = tiny_json();
+            c["diffusion"]["guidance_scale"] = g.into();
+            let e = err_of(&c);
+            assert!(
+                e.contains("diffusion.guidance_scale") && e.contains("at most 1000"),
+                "{g}: {e}"
+            );
+        }
+        let mut c = tiny_json();
+        c["diffusion"]["guidance_scale"] = (-3.0).into();
+        ModelConfig::from_metadata(&meta(&c, "1")).expect("a negative scale of sane size is allowed");
+        // cosine_s = 1e300: ᾱ(t) is flat, β₀ = 0; the sampler used to find that at generate time.
+        for s in [1.0e300, 1.0e20] {
+            let mut c = tiny_json();
+            c["diffusion"]["cosine_s"] = s.into();
+            let e = err_of(&c);
+            assert!(
+                e.contains("diffusion.cosine_s") && e.contains("unusable cosine schedule"),
+                "{s}: {e}"
+            );
+        }
+        for s in [0.0, 0.008, 0.5, 10.0] {
+            let mut c = tiny_json();
+            c["diffusion"]["cosine_s"] = s.into();
+            ModelConfig::from_metadata(&meta(&c, "1")).unwrap_or_else(|e| panic!("cosine_s {s}: {e}"));
+        }
+    }
+
+    #[test]
+    fn motion_stats_must_be_finite_and_bounded() {
+        let ok = vec![0.5f32; 129];
+        check_motion_stats("m.safetensors", &ok, &ok).expect("valid");
+        check_motion_stats("m.safetensors", &ok, &vec![0.0; 129]).expect("a constant dimension has std 0");
+        for (mean, std, want) in [
+            (3.0e38, 0.5, "`motion_mean` has 3e38 at index 7"),
+            (0.5, 3.0e38, "`motion_std` has 3e38 at index 7"),
+            (f32::NAN, 0.5, "`motion_mean` has NaN"),
+            (0.5, -1.0, "`motion_std` has -1"),
+            (0.5, f32::INFINITY, "`motion_std` has inf"),
+        ] {
+            let (mut m, mut s) = (ok.clone(), ok.clone());
+            m[7] = mean;
+            s[7] = std;
+            let e = check_motion_stats("m.safetensors", &m, &s).expect_err("must fail");
+            assert!(matches!(e, Error::Weights(_)), "{e}");
+            let e = e.to_string();
+            assert!(e.contains("m.safetensors") && e.contains(want), "{e}");
+        }
     }
 
     #[test]

@@ -34,9 +34,21 @@ pub enum Error {
     /// A NaN or infinity where finite numbers are required.
     #[error("non-finite value: {0}")]
     NonFinite(String),
-    /// A failure of a compute backend that implements [`crate::diffusion::Sampler`].
-    #[error("backend: {0}")]
-    Backend(String),
+    /// A broken internal invariant (a shape or buffer that cannot be what it is): a bug in s2m,
+    /// never caused by input. Please report it with the message.
+    #[error("internal error (a bug in s2m): {0}")]
+    Internal(String),
+    /// A compute backend behind the [`crate::diffusion::Sampler`] seam failed (for the GPU:
+    /// device lost, out of memory, a validation error). `source` is the backend's own error,
+    /// typed: downcast it (e.g. to `s2m_gpu::Error`), or print the chain (`{:#}` in anyhow)
+    /// for its message, which this variant's own text does not repeat.
+    #[error("{backend} sampler failed")]
+    Sampler {
+        /// Which backend: `"gpu"`, ...
+        backend: &'static str,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    },
     /// The caller's progress observer asked to stop.
     #[error("cancelled {0}")]
     Cancelled(String),

@@ -22,8 +22,10 @@ pub mod mdm;
 pub mod noise;
 pub mod ops;
 pub mod pipeline;
-// Test support (assertion helpers that panic by design, seeded random models); still shipped,
-// see ARCHITECTURE.md.
+// Test support (assertion helpers that panic by design, seeded random models): compiled only
+// for this crate's unit tests and with the non-default `testing` feature (tests, benches and
+// examples enable it through their dev-dependencies); never part of an inference build.
+#[cfg(any(test, feature = "testing"))]
 #[allow(clippy::panic, clippy::unwrap_used, clippy::expect_used)]
 pub mod testing;
 pub mod weights;

@@ -242,7 +242,7 @@ impl Mdm {
         let mut out = Array3::<f32>::zeros(x_t.raw_dim());
         let slice = out
             .as_slice_mut()
-            .ok_or_else(|| Error::Backend("denoiser: non-contiguous output".into()))?;
+            .ok_or_else(|| Error::Internal("denoiser: non-contiguous output".into()))?;
         self.forward_into(&mut Workspace::default(), x_t, t, prosody, slice)?;
         Ok(out)
     }
@@ -289,7 +289,7 @@ impl Mdm {
         let mut x0 = Array2::<f32>::zeros(x_t.raw_dim());
         let slice = x0
             .as_slice_mut()
-            .ok_or_else(|| Error::Backend("denoiser: non-contiguous output".into()))?;
+            .ok_or_else(|| Error::Internal("denoiser: non-contiguous output".into()))?;
         self.run_fast(&mut Workspace::default(), x3, t, p2, slice, Some(&mut trace))?;
         trace.x0 = x0;
         Ok(trace)

@@ -380,8 +380,182 @@ pub fn feature_bias_layer_norm(
             beta,
             eps,
             stats,
+            relu: false,
         })
     });
+}
+
+/// Bias + ReLU + LayerNorm over the features of each token, fused (the ECAPA `TDNNBlock`
+/// epilogue: `conv` → ReLU → `norm`), for feature-major `x [d, tokens]` holding a GEMM product:
+/// `x[:, j] = LayerNorm(max(x[:, j] + bias, 0))` with γ, β; statistics as
+/// [`feature_bias_layer_norm`]. `stats` is scratch of at least 2·tokens values.
+pub fn feature_bias_relu_layer_norm(
+    x: ArrayViewMut2<f32>,
+    bias: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f64,
+    stats: &mut [f64],
+) {
+    with_unit_column_stride(x, |x| {
+        pulp::Arch::new().dispatch(FeatureLayerNorm {
+            x,
+            bias,
+            gamma,
+            beta,
+            eps,
+            stats,
+            relu: true,
+        })
+    });
+}
+
+/// Population mean and `sqrt(max(var, eps))` of `x` with uniform weights `1/n` — the
+/// statistics of ECAPA's `_compute_statistics` without attention — in f64 (the variance in a
+/// second pass around the mean, as the reference), summed in 8 interleaved partial sums so the
+/// loop vectorises. Empty `x` gives `(0, sqrt(eps))`.
+pub fn mean_std_f64(x: &[f32], eps: f64) -> (f64, f64) {
+    pulp::Arch::new().dispatch(MeanStd { x, w: None, eps })
+}
+
+/// Softmax of `logits` in place ([`exp_f32`], f64 sum), then the statistics of `x` weighted by
+/// it: `m = Σ a·x`, `std = sqrt(max(Σ a·(x - m)², eps))` in f64 — one channel of ECAPA's
+/// attentive statistics pooling (`F.softmax(attn, dim=2)` then `_compute_statistics`).
+/// `logits` and `x` have the same length (≥ 1).
+pub fn softmax_weighted_mean_std(logits: &mut [f32], x: &[f32], eps: f64) -> (f64, f64) {
+    pulp::Arch::new().dispatch(SoftmaxInPlace { s: logits });
+    pulp::Arch::new().dispatch(MeanStd {
+        x,
+        w: Some(logits),
+        eps,
+    })
+}
+
+/// `x = tanh(x)` elementwise (`f32::tanh`), for the attention TDNN of ECAPA's pooling.
+pub fn tanh_inplace(x: ArrayViewMut2<f32>) {
+    let mut x = x;
+    x.mapv_inplace(f32::tanh);
+}
+
+struct MeanStd<'a> {
+    x: &'a [f32],
+    w: Option<&'a [f32]>,
+    eps: f64,
+}
+
+impl pulp::WithSimd for MeanStd<'_> {
+    type Output = (f64, f64);
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> (f64, f64) {
+        const L: usize = 8;
+        let x = self.x;
+        let n = x.len();
+        let uniform = 1.0 / n.max(1) as f64;
+        let mut acc = [0f64; L];
+        let mut sum = 0f64;
+        match self.w {
+            None => {
+                let (xc, xr) = x.split_at(n - n % L);
+                for c in xc.chunks_exact(L) {
+                    for (a, &v) in acc.iter_mut().zip(c) {
+                        *a += uniform * v as f64;
+                    }
+                }
+                for &v in xr {
+                    sum += uniform * v as f64;
+                }
+            }
+            Some(w) => {
+                let w = &w[..n];
+                let (xc, xr) = x.split_at(n - n % L);
+                let (wc, wr) = w.split_at(n - n % L);
+                for (c, d) in xc.chunks_exact(L).zip(wc.chunks_exact(L)) {
+                    for ((a, &v), &u) in acc.iter_mut().zip(c).zip(d) {
+                        *a += u as f64 * v as f64;
+                    }
+                }
+                for (&v, &u) in xr.iter().zip(wr) {
+                    sum += u as f64 * v as f64;
+                }
+            }
+        }
+        let mean = acc.iter().sum::<f64>() + sum;
+        let mut acc = [0f64; L];
+        let mut sum = 0f64;
+        match self.w {
+            None => {
+                let (xc, xr) = x.split_at(n - n % L);
+                for c in xc.chunks_exact(L) {
+                    for (a, &v) in acc.iter_mut().zip(c) {
+                        let d = v as f64 - mean;
+                        *a += uniform * d * d;
+                    }
+                }
+                for &v in xr {
+                    let d = v as f64 - mean;
+                    sum += uniform * d * d;
+                }
+            }
+            Some(w) => {
+                let w = &w[..n];
+                let (xc, xr) = x.split_at(n - n % L);
+                let (wc, wr) = w.split_at(n - n % L);
+                for (c, e) in xc.chunks_exact(L).zip(wc.chunks_exact(L)) {
+                    for ((a, &v), &u) in acc.iter_mut().zip(c).zip(e) {
+                        let d = v as f64 - mean;
+                        *a += u as f64 * d * d;
+                    }
+                }
+                for (&v, &u) in xr.iter().zip(wr) {
+                    let d = v as f64 - mean;
+                    sum += u as f64 * d * d;
+                }
+            }
+        }
+        let var = acc.iter().sum::<f64>() + sum;
+        (mean, var.max(self.eps).sqrt())
+    }
+}
+
+struct SoftmaxInPlace<'a> {
+    s: &'a mut [f32],
+}
+
+impl pulp::WithSimd for SoftmaxInPlace<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        const L: usize = 8;
+        let s = self.s;
+        let mut mx = [f32::NEG_INFINITY; L];
+        let n = s.len();
+        let (sc, sr) = s.split_at(n - n % L);
+        for c in sc.chunks_exact(L) {
+            for (m, &v) in mx.iter_mut().zip(c) {
+                *m = m.max(v);
+            }
+        }
+        let max = sr
+            .iter()
+            .fold(mx.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)), |a, &b| a.max(b));
+        let mut acc = [0f64; L];
+        let mut sum = 0f64;
+        let (sc, sr) = s.split_at_mut(n - n % L);
+        for c in sc.chunks_exact_mut(L) {
+            for (a, v) in acc.iter_mut().zip(c) {
+                *v = exp_f32(*v - max);
+                *a += *v as f64;
+            }
+        }
+        for v in sr {
+            *v = exp_f32(*v - max);
+            sum += *v as f64;
+        }
+        let inv = (1.0 / (acc.iter().sum::<f64>() + sum)) as f32;
+        for v in s.iter_mut() {
+            *v *= inv;
+        }
+    }
 }
 
 /// Run `f` on `x` with contiguous rows: `x` itself (what the fast forward always passes), else a
@@ -456,6 +630,8 @@ struct FeatureLayerNorm<'a> {
     beta: &'a [f32],
     eps: f64,
     stats: &'a mut [f64],
+    /// ReLU after the bias (the ECAPA TDNN epilogue).
+    relu: bool,
 }
 
 impl pulp::WithSimd for FeatureLayerNorm<'_> {
@@ -477,6 +653,9 @@ impl pulp::WithSimd for FeatureLayerNorm<'_> {
             let Some(r) = row.as_slice_mut() else { continue }; // rows are contiguous (above)
             for ((v, m), q) in r.iter_mut().zip(mean.iter_mut()).zip(var.iter_mut()) {
                 *v += b;
+                if self.relu {
+                    *v = v.max(0.0);
+                }
                 let w = *v as f64;
                 *m += w;
                 *q += w * w;
@@ -1008,6 +1187,80 @@ mod fast_tests {
                 want.as_standard_layout().as_slice().unwrap(),
                 &[queries, keys],
                 Tolerance::abs(1e-7),
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod ecapa_pass_tests {
+    use super::*;
+    use crate::testing::{Rng, Tolerance, assert_close};
+
+    #[test]
+    fn feature_bias_relu_layer_norm_matches_reference_ops() {
+        let mut r = Rng::new(21);
+        let (d, n) = (24, 37);
+        let x = r.a2(d, n, 1.0);
+        let (bias, gamma, beta) = (r.a1(d, 0.5), r.a1(d, 0.2).mapv(|v| 1.0 + v), r.a1(d, 0.1));
+        // reference: token-major, + bias, ReLU, LayerNorm per token
+        let mut want = x.t().as_standard_layout().into_owned() + &bias;
+        want.mapv_inplace(|v| v.max(0.0));
+        layer_norm_inplace(want.view_mut(), gamma.view(), beta.view(), 1e-12);
+        let mut got = x.clone();
+        let mut stats = vec![0f64; 2 * n];
+        feature_bias_relu_layer_norm(
+            got.view_mut(),
+            bias.as_slice().unwrap(),
+            gamma.as_slice().unwrap(),
+            beta.as_slice().unwrap(),
+            1e-12,
+            &mut stats,
+        );
+        let got_t = got.t().as_standard_layout().into_owned();
+        // one-pass f64 statistics vs two-pass: ~1e-15 relative, then one f32 rounding
+        assert_close(
+            "bias+relu+layernorm",
+            got_t.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[n, d],
+            Tolerance::abs(1e-6),
+        );
+    }
+
+    #[test]
+    fn mean_std_and_softmax_stats_match_direct_f64() {
+        let mut r = Rng::new(22);
+        for n in [1usize, 7, 8, 9, 123] {
+            let x: Vec<f32> = (0..n).map(|_| r.normal()).collect();
+            let logits: Vec<f32> = (0..n).map(|_| 3.0 * r.normal()).collect();
+            // uniform weights 1/n
+            let m: f64 = x.iter().map(|&v| v as f64 / n as f64).sum();
+            let v: f64 = x.iter().map(|&v| (v as f64 - m).powi(2) / n as f64).sum();
+            let (gm, gs) = mean_std_f64(&x, 1e-12);
+            assert!(
+                (gm - m).abs() < 1e-12 && (gs - v.max(1e-12).sqrt()).abs() < 1e-12,
+                "n {n}"
+            );
+            // softmax weights (reference op), then weighted statistics
+            let mut a = ndarray::Array2::from_shape_vec((1, n), logits.clone()).unwrap();
+            softmax_rows_inplace(a.view_mut());
+            let m: f64 = a.iter().zip(&x).map(|(&w, &v)| w as f64 * v as f64).sum();
+            let v: f64 = a.iter().zip(&x).map(|(&w, &v)| w as f64 * (v as f64 - m).powi(2)).sum();
+            let mut l = logits.clone();
+            let (gm, gs) = softmax_weighted_mean_std(&mut l, &x, 1e-12);
+            let got_a = ndarray::Array1::from(l);
+            // exp_f32 (≤ 2 ulp) and an f64 sum vs f32 `exp` and an f32 sum: a few ulp per weight
+            assert_close(
+                "softmax",
+                got_a.as_slice().unwrap(),
+                a.as_slice().unwrap(),
+                &[n],
+                Tolerance::abs(1e-6),
+            );
+            assert!(
+                (gm - m).abs() < 1e-5 && (gs - v.max(1e-12).sqrt()).abs() < 1e-5,
+                "n {n}: {gm} {m} {gs} {v}"
             );
         }
     }

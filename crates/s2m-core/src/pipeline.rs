@@ -84,6 +84,7 @@ impl Model {
         }
         let motion_mean = root.get1("motion_mean", dim)?;
         let motion_std = root.get1("motion_std", dim)?;
+        crate::config::check_motion_stats(file.name(), &motion_mean.to_vec(), &motion_std.to_vec())?;
         let n_params = file.n_params();
         file.finish()?;
         Ok(Self {
@@ -107,14 +108,7 @@ impl Model {
     /// The prosody vector `[E]` of 16 kHz audio: fbank → gcmvn → ECAPA (L2-normalised). Audio
     /// longer than [`MAX_ENCODER_FRAMES`] fbank frames is an error (checked before any work).
     pub fn prosody(&self, samples_16k: &[f32]) -> Result<Array1<f32>> {
-        let frames = audio::num_frames(samples_16k.len());
-        if frames > MAX_ENCODER_FRAMES {
-            return Err(Error::AudioContent(format!(
-                "audio too long for the prosody encoder: {:.1} min ({frames} fbank frames); at most {MAX_ENCODER_FRAMES} ({} min)",
-                samples_16k.len() as f64 / f64::from(audio::SAMPLE_RATE) / 60.0,
-                MAX_ENCODER_FRAMES / 6000
-            )));
-        }
+        check_encoder_length(samples_16k.len() as u64)?;
         let fbank = audio::fbank(samples_16k)?;
         let normed = audio::gcmvn(&fbank, &self.gcmvn_mean, &self.gcmvn_std);
         let e = self.prosody_encoder.forward(normed.view())?;
@@ -156,6 +150,21 @@ impl Model {
 /// paper size: 0.37 GB each at this limit), so hours of audio would need tens of GB; one
 /// prosody vector summarises far less than that.
 pub const MAX_ENCODER_FRAMES: usize = 60_000;
+
+/// Refuse audio of `samples_16k` samples at 16 kHz that is longer than the prosody encoder
+/// reads ([`MAX_ENCODER_FRAMES`] fbank frames): what [`Model::prosody`] checks first, callable
+/// with the length a file's header claims before it is decoded ([`audio::probe_audio`]).
+pub fn check_encoder_length(samples_16k: u64) -> Result<()> {
+    let frames = audio::num_frames(usize::try_from(samples_16k).unwrap_or(usize::MAX));
+    if frames > MAX_ENCODER_FRAMES {
+        return Err(Error::AudioContent(format!(
+            "audio too long for the prosody encoder: {:.1} min ({frames} fbank frames); at most {MAX_ENCODER_FRAMES} ({} min)",
+            samples_16k as f64 / f64::from(audio::SAMPLE_RATE) / 60.0,
+            MAX_ENCODER_FRAMES / 6000
+        )));
+    }
+    Ok(())
+}
 
 /// DDIM step count when none is given: 20, chosen by measurement on the bundled model (README
 /// "Choosing the sampler": the fastest setting whose metrics stay close to DDPM-1000's).
@@ -259,7 +268,7 @@ pub fn load_16k(input: &AudioInput<'_>, downmix: Downmix) -> Result<Vec<f32>> {
     match input {
         AudioInput::Path(p) => {
             let w = audio::read_audio(p, downmix)?;
-            audio::resample_to_16k(&w)
+            audio::resample_to_16k(&w).map_err(|e| audio::naming(p, e))
         }
         AudioInput::Samples { samples, sample_rate } => {
             let w = Waveform {
@@ -284,18 +293,8 @@ pub fn generate(
     opts: &GenerateOptions,
     sampler: &mut dyn Sampler,
 ) -> Result<Motion> {
-    if opts.num_samples == 0 || opts.num_samples > MAX_NUM_SAMPLES {
-        return Err(Error::InvalidArgument(format!(
-            "num_samples = {} must be in 1..={MAX_NUM_SAMPLES}",
-            opts.num_samples
-        )));
-    }
-    // The step count and window are checked (and the schedule built) before any audio work.
-    let schedule = model.schedule(opts)?;
-    let (window, _, _) = opts.window.resolve(model)?;
-    if let Some(e) = &opts.prosody {
-        check_prosody(model, e)?;
-    }
+    // The options are checked (and the schedule built) before any audio work.
+    let (schedule, (window, _, _)) = check_options(model, opts)?;
     // The length the header claims (a file) or the slice has, checked before decoding.
     let (what, claimed) = match input {
         AudioInput::Path(p) => {
@@ -341,7 +340,7 @@ pub fn generate(
     let b = opts.num_samples;
     let prosody_batch = prosody
         .broadcast((b, prosody.len()))
-        .ok_or_else(|| Error::Backend("prosody broadcast".into()))?
+        .ok_or_else(|| Error::Internal("prosody broadcast".into()))?
         .to_owned();
     let guidance = opts.guidance.unwrap_or(model.config.diffusion.guidance_scale);
     let noise = Noise {
@@ -363,7 +362,10 @@ pub fn generate(
     let x0 = sampler.sample(&req)?;
     let data = denormalise(&x0, &model.motion_mean, &model.motion_std);
     if data.iter().any(|v| !v.is_finite()) {
-        return Err(Error::NonFinite("generated motion contains NaN or infinity".into()));
+        return Err(Error::NonFinite(format!(
+            "{}: generated motion contains NaN or infinity",
+            model.path.display()
+        )));
     }
     Ok(motion_of(model, data, prosody))
 }
@@ -387,6 +389,17 @@ fn generate_windowed(
         AudioInput::Path(p) => {
             let mut src = audio::Stream16k::open(p, opts.downmix)?;
             let mut read = |buf: &mut Vec<f32>, max: usize| src.next_chunk(buf, max);
+            windowed::generate_from_source(model, opts, total, &mut read, sampler, &mut emit)?
+        }
+        // Already at 16 kHz (e.g. a file [`generate`] decoded whole): read the slice as it is.
+        AudioInput::Samples { samples, sample_rate } if *sample_rate == audio::SAMPLE_RATE => {
+            let mut rest: &[f32] = samples;
+            let mut read = |buf: &mut Vec<f32>, max: usize| -> Result<usize> {
+                let (head, tail) = rest.split_at(max.min(rest.len()));
+                buf.extend_from_slice(head);
+                rest = tail;
+                Ok(head.len())
+            };
             windowed::generate_from_source(model, opts, total, &mut read, sampler, &mut emit)?
         }
         AudioInput::Samples { samples, sample_rate } => {
@@ -424,8 +437,27 @@ fn motion_of(model: &Model, data: Array3<f32>, prosody: Array1<f32>) -> Motion {
     }
 }
 
+/// The checks every generation makes before touching audio, in one place ([`generate`] and
+/// [`windowed::Streamer::new`]): `num_samples` in `1..=MAX_NUM_SAMPLES`, the step count (the
+/// schedule is built), the window settings, a caller-supplied prosody vector. Returns the
+/// schedule and the resolved (window, overlap, crossfade).
+pub(crate) fn check_options(model: &Model, opts: &GenerateOptions) -> Result<(SpacedSchedule, (usize, usize, usize))> {
+    if opts.num_samples == 0 || opts.num_samples > MAX_NUM_SAMPLES {
+        return Err(Error::InvalidArgument(format!(
+            "num_samples = {} must be in 1..={MAX_NUM_SAMPLES}",
+            opts.num_samples
+        )));
+    }
+    let schedule = model.schedule(opts)?;
+    let window = opts.window.resolve(model)?;
+    if let Some(e) = &opts.prosody {
+        check_prosody(model, e)?;
+    }
+    Ok((schedule, window))
+}
+
 /// A caller-supplied prosody vector must have the model's length and be finite.
-pub(crate) fn check_prosody(model: &Model, e: &Array1<f32>) -> Result<()> {
+fn check_prosody(model: &Model, e: &Array1<f32>) -> Result<()> {
     let want = model.config.denoiser.prosody_dim;
     if e.len() != want {
         return Err(Error::InvalidArgument(format!(

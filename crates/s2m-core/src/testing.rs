@@ -7,10 +7,13 @@
 //! - random-weight models built straight into the structs, for tests that compare two paths
 //!   on the same weights and for benches: [`Rng`], [`random_mdm`], [`random_ecapa`], and the
 //!   configurations they use ([`denoiser_config`], [`tiny_config`], [`paper_config`],
-//!   [`ecapa_base_config`]).
+//!   [`ecapa_base_config`]);
+//! - [`gpu_tests_run_when_required`], the body of the one non-ignored test each test binary
+//!   with GPU tests carries.
 //!
-//! Public (not `cfg(test)`) so that the tests, benches and examples of all crates use one
-//! definition.
+//! Compiled for this crate's unit tests and with the `testing` feature, which the tests,
+//! benches and examples of every crate enable through their dev-dependencies, so that they all
+//! use one definition; a plain build of the library does not contain it.
 
 use std::fmt::Write as _;
 
@@ -20,6 +23,25 @@ use crate::config::{DenoiserConfig, EcapaConfig};
 use crate::ecapa_tdnn::{AttentiveStatisticsPooling, EcapaTdnn, Res2NetBlock, SeBlock, SeRes2NetBlock, TdnnBlock};
 use crate::mdm::{InputProcess, Mdm, MultiheadAttention, OutputProcess, TimestepEmbedder, TransformerEncoderLayer};
 use crate::ops::{Conv1d, LayerNorm, Linear, positional_encoding};
+
+/// With `S2M_REQUIRE_GPU=1` (CI), fail unless this test binary was asked to run its ignored
+/// (GPU) tests (`--include-ignored` or `--ignored`) and `adapter` finds a GPU adapter (it returns
+/// the reason when none exists); without the variable, do nothing. Each test binary that holds
+/// GPU tests calls this from a `#[test] fn gpu_tests_run_when_required`: the check is about that
+/// binary's own run, so it cannot live in one binary for all.
+pub fn gpu_tests_run_when_required(adapter: impl FnOnce() -> Result<(), String>) {
+    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
+        return;
+    }
+    let args: Vec<String> = std::env::args().collect();
+    assert!(
+        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
+        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
+    );
+    if let Err(e) = adapter() {
+        panic!("S2M_REQUIRE_GPU=1 but no GPU adapter: {e}");
+    }
+}
 
 /// Element-wise tolerance: `actual` passes at element i when
 ///

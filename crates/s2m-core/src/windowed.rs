@@ -31,7 +31,7 @@ use crate::audio;
 use crate::diffusion::{Inpaint, Noise, SampleRequest, Sampler, SpacedSchedule, StepObserver};
 use crate::error::{Error, Result};
 use crate::noise;
-use crate::pipeline::{GenerateOptions, MAX_NUM_SAMPLES, Model};
+use crate::pipeline::{GenerateOptions, Model};
 
 /// Default overlap between windows, frames (1 s at 30 fps).
 pub const DEFAULT_OVERLAP: usize = 30;
@@ -173,21 +173,11 @@ impl<'m> Streamer<'m> {
     /// prosody override, window, observer). Injected noise (`noise_x_t`, `noise_z`) is for
     /// single-window calls ([`crate::pipeline::generate`]) and refused here.
     pub fn new(model: &'m Model, opts: &GenerateOptions) -> Result<Self> {
-        if opts.num_samples == 0 || opts.num_samples > MAX_NUM_SAMPLES {
-            return Err(Error::InvalidArgument(format!(
-                "num_samples = {} must be in 1..={MAX_NUM_SAMPLES}",
-                opts.num_samples
-            )));
-        }
+        let (schedule, (w, o, c)) = crate::pipeline::check_options(model, opts)?;
         if opts.noise_x_t.is_some() || opts.noise_z.is_some() {
             return Err(Error::InvalidArgument(
                 "injected noise is only supported for audio that fits one window".into(),
             ));
-        }
-        let (w, o, c) = opts.window.resolve(model)?;
-        let schedule = model.schedule(opts)?;
-        if let Some(e) = &opts.prosody {
-            crate::pipeline::check_prosody(model, e)?;
         }
         Ok(Self {
             model,
@@ -316,7 +306,7 @@ impl<'m> Streamer<'m> {
         }
         let rows = prosody
             .broadcast((b, prosody.len()))
-            .ok_or_else(|| Error::Backend("prosody broadcast".into()))?
+            .ok_or_else(|| Error::Internal("prosody broadcast".into()))?
             .to_owned();
         let seed = self
             .opts
@@ -335,7 +325,7 @@ impl<'m> Streamer<'m> {
                 for (i, mut e) in eps.axis_iter_mut(Axis(0)).enumerate() {
                     let buf = e
                         .as_slice_mut()
-                        .ok_or_else(|| Error::Backend("non-contiguous buffer".into()))?;
+                        .ok_or_else(|| Error::Internal("non-contiguous buffer".into()))?;
                     // After the sample's x_T and step-noise rows in its stream.
                     let offset = ((k + 1) * frames * dim) as u64;
                     noise::fill_normals(noise::stream_seed(seed, i), offset, buf);
@@ -367,7 +357,7 @@ impl<'m> Streamer<'m> {
         };
         let mut x0 = sampler.sample(&req)?;
         if x0.dim() != (b, frames, dim) {
-            return Err(Error::Backend(format!(
+            return Err(Error::Internal(format!(
                 "sampler returned {:?}, expected [{b}, {frames}, {dim}]",
                 x0.shape()
             )));
@@ -406,37 +396,34 @@ impl<'m> Streamer<'m> {
         Ok(())
     }
 
-    /// Emit frames [from, to): from `cur` where it covers them, else from the previous window.
+    /// Emit frames [from, to): from `cur` (the window just sampled) where it covers them, the
+    /// frames before its start from the previous window; with no `cur`, all from the previous
+    /// window (the final flush).
     fn emit_range(
         &mut self,
-        from: usize,
+        mut from: usize,
         to: usize,
         cur: Option<&Prev>,
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
-        if to <= from {
-            return Ok(());
-        }
-        let src = match cur {
-            Some(c) if c.start <= from => c,
-            Some(c) => {
-                // Frames before the new window's start come from the previous one.
-                let p = self
-                    .prev
-                    .as_ref()
-                    .ok_or_else(|| Error::Backend("seam without a previous window".into()))?;
-                let mid = c.start;
-                let a = p.x0.slice(s![.., from - p.start..mid - p.start, ..]).to_owned();
-                self.emit_normalised(from, a, emit)?;
-                return self.emit_range(mid, to, cur, emit);
-            }
-            None => self
+        let cur_start = cur.map_or(usize::MAX, |c| c.start);
+        if from < to.min(cur_start) {
+            let p = self
                 .prev
                 .as_ref()
-                .ok_or_else(|| Error::Backend("nothing to flush".into()))?,
-        };
-        let part = src.x0.slice(s![.., from - src.start..to - src.start, ..]).to_owned();
-        self.emit_normalised(from, part, emit)
+                .ok_or_else(|| Error::Internal("frames before the window without a previous window".into()))?;
+            let mid = to.min(cur_start);
+            let part = p.x0.slice(s![.., from - p.start..mid - p.start, ..]).to_owned();
+            self.emit_normalised(from, part, emit)?;
+            from = mid;
+        }
+        if let Some(c) = cur
+            && from < to
+        {
+            let part = c.x0.slice(s![.., from - c.start..to - c.start, ..]).to_owned();
+            self.emit_normalised(from, part, emit)?;
+        }
+        Ok(())
     }
 
     fn emit_normalised(
@@ -449,7 +436,8 @@ impl<'m> Streamer<'m> {
         let data = crate::pipeline::denormalise(&x0, &self.model.motion_mean, &self.model.motion_std);
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite(format!(
-                "denormalised motion at frame {} is not finite",
+                "{}: denormalised motion at frame {} is not finite",
+                self.model.path.display(),
                 start + (i / data.dim().2) % n.max(1)
             )));
         }
@@ -513,7 +501,7 @@ pub fn generate_from_source(
     st.finish(sampler, emit)?;
     st.first_prosody
         .take()
-        .ok_or_else(|| Error::Backend("no window was sampled".into()))
+        .ok_or_else(|| Error::Internal("no window was sampled".into()))
 }
 
 /// Samples read per chunk by [`generate_from_source`] (1 s at 16 kHz).

@@ -3,10 +3,13 @@
 //!
 //! Prints GFLOP/s per kernel family and per guided diffusion step (the forward over 2B
 //! sequences plus CFG and the update, one submit), and the fraction of a peak the report
-//! measures itself with `shaders/peak.wgsl` (8 independent FMA chains per invocation).
+//! measures itself with `shaders/peak.wgsl` (8 independent FMA chains per invocation); then
+//! sweeps the matmul tiles ([`MatmulTile::ALL`], each in its own context) so a card's best tile
+//! can be read off and compared with [`MatmulTile::for_adapter`]'s choice.
 //!
 //! Env: `S2M_REPORT_CONFIG=tiny|paper` (default: paper on hardware, tiny on software
-//! adapters), `S2M_REPORT_FRAMES=N`, `S2M_REPORT_BATCH=B`. Software adapters are allowed.
+//! adapters), `S2M_REPORT_FRAMES=N`, `S2M_REPORT_BATCH=B`, `S2M_REPORT_TILES=0` (no sweep),
+//! `S2M_GPU_MATMUL_TILE` (the first context's tile). Software adapters are allowed.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -14,7 +17,7 @@ use std::time::Instant;
 
 use s2m_core::diffusion::{SpacedSchedule, Spacing};
 use s2m_core::testing::{paper_config, random_mdm, tiny_config};
-use s2m_gpu::kernels::Dispatch;
+use s2m_gpu::kernels::{Dispatch, Kernel, MatmulTile};
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuSampler, Result};
 
 fn env_usize(name: &str, default: usize) -> usize {
@@ -55,6 +58,20 @@ fn measure_peak(ctx: &GpuContext) -> Result<f64> {
     }
 }
 
+/// Seconds for one submit of `ds` (recorded into one pass) and a device wait.
+fn time_dispatches(ctx: &GpuContext, ds: &[&Dispatch]) -> Result<f64> {
+    time_per_call(0.2, || {
+        ctx.scoped("report kernel", || {
+            let mut enc = ctx
+                .device()
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("report") });
+            ctx.kernels().encode(&mut enc, ds.iter().copied());
+            ctx.submit(enc.finish());
+        })?;
+        ctx.wait()
+    })
+}
+
 fn main() -> Result<()> {
     env_logger::init();
     let ctx = Arc::new(GpuContext::new(AdapterPolicy::AllowSoftware)?);
@@ -90,8 +107,10 @@ fn main() -> Result<()> {
     );
     let peak = measure_peak(&ctx)?;
     println!("measured peak (peak.wgsl, f32 FMA): {peak:.1} GFLOP/s");
+    println!("matmul tile: {}", ctx.kernels().matmul_tile());
     println!();
 
+    let ctx_tile = ctx.kernels().matmul_tile();
     let mdm = random_mdm(cfg, 1);
     let mut sampler = GpuSampler::new(Arc::clone(&ctx), &mdm)?;
     // A real 1000-step DDPM schedule; the timed step is j = 500 (its t is 500).
@@ -120,16 +139,7 @@ fn main() -> Result<()> {
     let mut sum_ms = 0.0;
     for label in &order {
         let (ds, flops) = &groups[label];
-        let s = time_per_call(0.2, || {
-            ctx.scoped("report kernel", || {
-                let mut enc = ctx
-                    .device()
-                    .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("report") });
-                ctx.kernels().encode(&mut enc, ds.iter().copied());
-                ctx.submit(enc.finish());
-            })?;
-            ctx.wait()
-        })?;
+        let s = time_dispatches(&ctx, ds)?;
         sum_ms += s * 1e3;
         let (gf, pct) = if *flops > 0.0 {
             let g = flops / s / 1e9;
@@ -170,5 +180,46 @@ fn main() -> Result<()> {
         "sum of per-kernel times {sum_ms:.3} ms/step (each group timed alone, incl. one submit+wait each); \
          FLOPs count 2 per multiply-add in matmuls and attention (QKᵀ and PV)"
     );
+
+    // Tile sweep (skip with S2M_REPORT_TILES=0): every tile the kernels support, each in its own
+    // context, timing the step's matmul launches and the whole guided step.
+    if std::env::var("S2M_REPORT_TILES").as_deref() == Ok("0") {
+        return Ok(());
+    }
+    println!();
+    println!("| matmul tile | matmul launches ms/step | matmul GFLOP/s | % of peak | guided step ms |");
+    println!("|---|---:|---:|---:|---:|");
+    for tile in MatmulTile::ALL {
+        let ctx = match GpuContext::with_matmul_tile(AdapterPolicy::AllowSoftware, tile) {
+            Ok(c) => Arc::new(c),
+            Err(e) => {
+                println!("| {tile} | not run: {e} | | | |");
+                continue;
+            }
+        };
+        let mut sampler = GpuSampler::new(Arc::clone(&ctx), &mdm)?;
+        sampler.bench_step(batch, frames, &schedule, j)?;
+        let ws = sampler
+            .denoiser()
+            .workspace()
+            .ok_or_else(|| s2m_gpu::Error::InvalidArgument("no workspace".into()))?;
+        let (mut mm, mut mm_flops) = (Vec::new(), 0.0);
+        for (d, (_, flops)) in ws.plan.dispatches.iter().zip(&ws.plan.costs) {
+            if matches!(d.kernel, Kernel::Matmul { .. }) {
+                mm.push(d);
+                mm_flops += flops;
+            }
+        }
+        let s = time_dispatches(&ctx, &mm)?;
+        let step = time_per_call(0.3, || sampler.bench_step(batch, frames, &schedule, j))?;
+        let g = mm_flops / s / 1e9;
+        println!(
+            "| {tile}{} | {:.3} | {g:.2} | {:.1} | {:.3} |",
+            if tile == ctx_tile { " (chosen)" } else { "" },
+            s * 1e3,
+            100.0 * g / peak,
+            step * 1e3
+        );
+    }
     Ok(())
 }

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 
 use wgpu::util::DeviceExt as _;
 
-use crate::kernels::Kernels;
+use crate::kernels::{Kernels, MatmulTile};
 use crate::{Error, Result};
 
 /// Which adapters may be chosen.
@@ -151,33 +151,49 @@ impl GpuContext {
     /// [`AdapterPolicy::AllowSoftware`]), create its device and compile the kernels. The choice
     /// and the reason are logged at info level and available from [`Self::adapter_info`].
     pub fn new(policy: AdapterPolicy) -> Result<Self> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle().with_env());
-        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
-        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        let infos: Vec<wgpu::AdapterInfo> = adapters.iter().map(wgpu::Adapter::get_info).collect();
-        let name = std::env::var("WGPU_ADAPTER_NAME").ok();
-        let (index, why) = select_adapter(&infos, policy, name.as_deref())?;
-        let adapter = &adapters[index];
-        let info = infos[index].clone();
-        log::info!("s2m-gpu: using adapter {} — {why}", describe(&info));
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("s2m-gpu"),
-            required_features: wgpu::Features::empty(),
-            // The adapter's own limits: large storage buffers for long clips / big models.
-            required_limits: adapter.limits(),
-            ..Default::default()
-        }))
-        .map_err(|e| Error::RequestDevice {
-            adapter: info.name.clone(),
-            message: e.to_string(),
-        })?;
+        let (device, queue, info) = open_device(policy)?;
         Self::from_device(device, queue, info)
+    }
+
+    /// [`Self::new`] with the matmul tile given instead of chosen (the report's tile sweep).
+    pub fn with_matmul_tile(policy: AdapterPolicy, tile: MatmulTile) -> Result<Self> {
+        let (device, queue, info) = open_device(policy)?;
+        Self::from_device_with_tile(device, queue, info, tile)
     }
 
     /// Wrap a device created elsewhere (tests, or an application that owns its GPU). Installs an
     /// uncaptured-error handler that records errors instead of panicking, and compiles the
     /// kernels.
+    ///
+    /// The matmul tile is `S2M_GPU_MATMUL_TILE` when set (`16x16`, `16x8`, `8x16` or `8x8`; an
+    /// invalid value or one over the device's limits is an error), else
+    /// [`MatmulTile::for_adapter`]'s choice; the choice is logged at info level.
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Result<Self> {
+        let limits = device.limits();
+        let (tile, why) = match std::env::var("S2M_GPU_MATMUL_TILE") {
+            Ok(v) => {
+                let tile = MatmulTile::parse(&v).ok_or_else(|| {
+                    Error::InvalidArgument(format!(
+                        "S2M_GPU_MATMUL_TILE={v:?}: expected one of 16x16, 16x8, 8x16, 8x8 (threads along columns x rows)"
+                    ))
+                })?;
+                (tile, "S2M_GPU_MATMUL_TILE".to_string())
+            }
+            Err(_) => MatmulTile::for_adapter(&info, &limits),
+        };
+        log::info!("s2m-gpu: matmul tile {tile} ({why})");
+        Self::from_device_with_tile(device, queue, info, tile)
+    }
+
+    /// [`Self::from_device`] with the matmul tile given (the report's sweep, tests).
+    pub fn from_device_with_tile(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        info: wgpu::AdapterInfo,
+        tile: MatmulTile,
+    ) -> Result<Self> {
+        tile.check(&device.limits())
+            .map_err(|over| Error::Unsupported(format!("matmul tile {tile} on {}: {over}", info.name)))?;
         let uncaptured = Arc::new(Mutex::new(Vec::new()));
         let sink = Arc::clone(&uncaptured);
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
@@ -186,7 +202,7 @@ impl GpuContext {
                 v.push(e.to_string());
             }
         }));
-        let kernels = scoped_on(&device, "compiling kernels", || Kernels::new(&device))?;
+        let kernels = scoped_on(&device, "compiling kernels", || Kernels::new(&device, tile))?;
         Ok(Self {
             device,
             queue,
@@ -395,6 +411,31 @@ fn scoped_on<T>(device: &wgpu::Device, context: &str, f: impl FnOnce() -> T) -> 
 
 fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Choose an adapter for `policy` and create its device with the adapter's own limits.
+fn open_device(policy: AdapterPolicy) -> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo)> {
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle().with_env());
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+    let infos: Vec<wgpu::AdapterInfo> = adapters.iter().map(wgpu::Adapter::get_info).collect();
+    let name = std::env::var("WGPU_ADAPTER_NAME").ok();
+    let (index, why) = select_adapter(&infos, policy, name.as_deref())?;
+    let adapter = &adapters[index];
+    let info = infos[index].clone();
+    log::info!("s2m-gpu: using adapter {} — {why}", describe(&info));
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("s2m-gpu"),
+        required_features: wgpu::Features::empty(),
+        // The adapter's own limits: large storage buffers for long clips / big models.
+        required_limits: adapter.limits(),
+        ..Default::default()
+    }))
+    .map_err(|e| Error::RequestDevice {
+        adapter: info.name.clone(),
+        message: e.to_string(),
+    })?;
+    Ok((device, queue, info))
 }
 
 #[cfg(test)]

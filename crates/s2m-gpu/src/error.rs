@@ -42,12 +42,50 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl From<Error> for s2m_core::Error {
     /// The [`s2m_core::diffusion::Sampler`] seam speaks the core error: a wrapped core error is
-    /// unwrapped, everything else becomes [`s2m_core::Error::Backend`].
+    /// unwrapped, an invalid argument stays one, everything else becomes
+    /// [`s2m_core::Error::Sampler`] with backend `"gpu"` and this error, typed, as its source
+    /// (`source.downcast_ref::<s2m_gpu::Error>()` gets it back).
     fn from(e: Error) -> Self {
         match e {
             Error::Core(c) => c,
             Error::InvalidArgument(m) => s2m_core::Error::InvalidArgument(m),
-            other => s2m_core::Error::Backend(format!("gpu: {other}")),
+            other => s2m_core::Error::Sampler {
+                backend: "gpu",
+                source: Box::new(other),
+            },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn the_sampler_seam_keeps_the_gpu_error_typed() {
+        let e: s2m_core::Error = Error::OutOfMemory {
+            context: "forward".into(),
+        }
+        .into();
+        let s2m_core::Error::Sampler { backend, source } = &e else {
+            panic!("{e:?}")
+        };
+        assert_eq!(*backend, "gpu");
+        assert!(
+            matches!(source.downcast_ref::<Error>(), Some(Error::OutOfMemory { context }) if context == "forward"),
+            "{source:?}"
+        );
+        // The cause is the chain's next link, not repeated in the message.
+        assert_eq!(e.to_string(), "gpu sampler failed");
+        assert_eq!(
+            e.source().map(|c| c.to_string()).as_deref(),
+            Some("GPU out of memory in forward")
+        );
+        // Core errors and invalid arguments cross the seam as themselves.
+        let e: s2m_core::Error = Error::Core(s2m_core::Error::NonFinite("x".into())).into();
+        assert!(matches!(e, s2m_core::Error::NonFinite(_)), "{e:?}");
+        let e: s2m_core::Error = Error::InvalidArgument("y".into()).into();
+        assert!(matches!(e, s2m_core::Error::InvalidArgument(_)), "{e:?}");
     }
 }

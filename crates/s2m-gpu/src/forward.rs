@@ -29,8 +29,8 @@ use s2m_core::config::DenoiserConfig;
 use s2m_core::mdm::Mdm;
 
 use crate::kernels::{
-    Act, AttentionParams, Dispatch, EmbedParams, FLAT_WG, Kernel, LayerNormParams, MATMUL_BM, MATMUL_BN, MatmulParams,
-    StepParams, flat_groups, matmul_groups,
+    Act, AttentionParams, Dispatch, EmbedParams, FLAT_WG, Kernel, LayerNormParams, MatmulParams, MatmulTile,
+    StepParams, flat_groups,
 };
 use crate::weights::{GpuLayerNorm, GpuLinear, GpuMdm};
 use crate::{Error, GpuContext, Result};
@@ -245,7 +245,7 @@ impl Builder<'_> {
             Kernel::matmul(act, l.in_dim),
             &p,
             &[x, &l.w, &l.b, y],
-            matmul_groups(m, l.out_dim),
+            self.ctx.kernels().matmul_groups(m, l.out_dim),
         );
     }
 
@@ -273,7 +273,7 @@ impl Builder<'_> {
 /// activation buffer against `max_storage_buffer_binding_size` and `max_buffer_size`, every
 /// launch grid of the plan against `max_compute_workgroups_per_dimension`. Returns the
 /// activation sizes. (The pe-table bound on frames is the caller's: it needs the model.)
-fn check_limits(cfg: &DenoiserConfig, shape: Shape, limits: &wgpu::Limits) -> Result<Sizes> {
+fn check_limits(cfg: &DenoiserConfig, shape: Shape, limits: &wgpu::Limits, tile: MatmulTile) -> Result<Sizes> {
     let need = Sizes::of(cfg, shape);
     need.check(limits, shape)?;
     let limit = u64::from(limits.max_compute_workgroups_per_dimension);
@@ -302,8 +302,8 @@ fn check_limits(cfg: &DenoiserConfig, shape: Shape, limits: &wgpu::Limits) -> Re
     ];
     for (m, n) in matmuls {
         let g = [
-            (n as u64).div_ceil(u64::from(MATMUL_BN)),
-            (m as u64).div_ceil(u64::from(MATMUL_BM)),
+            (n as u64).div_ceil(u64::from(tile.bn())),
+            (m as u64).div_ceil(u64::from(tile.bm())),
             1,
         ];
         if g.iter().any(|&v| v > limit) {
@@ -482,7 +482,7 @@ impl GpuDenoiser {
             )));
         }
         let limits = self.ctx.device().limits();
-        let need = check_limits(&self.model.cfg, shape, &limits)?;
+        let need = check_limits(&self.model.cfg, shape, &limits, self.ctx.kernels().matmul_tile())?;
         let ctx = Arc::clone(&self.ctx);
         let model = &self.model;
         match &mut self.ws {
@@ -656,21 +656,21 @@ mod tests {
         let big = shape(27, true, 4999); // x0 = 54 · 5000 · 129 · 4 = 139.3 MB > 134.2 MB
         let s = Sizes::of(&cfg, big);
         assert!(s.qkv * 4 < 134_217_728 && s.x0 * 4 > 134_217_728);
-        let e = check_limits(&cfg, big, &limits).unwrap_err();
+        let e = check_limits(&cfg, big, &limits, MatmulTile::LARGE).unwrap_err();
         assert!(matches!(e, Error::Unsupported(_)), "{e}");
         assert!(e.to_string().contains("buffer x0"), "{e}");
-        assert!(check_limits(&cfg, shape(26, true, 4999), &limits).is_ok());
+        assert!(check_limits(&cfg, shape(26, true, 4999), &limits, MatmulTile::LARGE).is_ok());
         // max_buffer_size below the binding limit is honoured too
         let small = wgpu::Limits {
             max_buffer_size: 1 << 20,
             ..wgpu::Limits::default()
         };
         // x0 = 16 · 301 · 129 · 4 = 2.5 MB > 1 MiB
-        let e = check_limits(&cfg, shape(8, true, 300), &small).unwrap_err();
+        let e = check_limits(&cfg, shape(8, true, 300), &small, MatmulTile::LARGE).unwrap_err();
         assert!(e.to_string().contains("max_buffer_size 1048576"), "{e}");
         // wide ff: ff is the largest (10 010 rows × 4096 × 4 = 164 MB)
         let cfg = denoiser_config(512, 4, 1, 4096, 16);
-        let e = check_limits(&cfg, shape(5, true, 1000), &limits).unwrap_err();
+        let e = check_limits(&cfg, shape(5, true, 1000), &limits, MatmulTile::LARGE).unwrap_err();
         assert!(e.to_string().contains("buffer ff"), "{e}");
     }
 
@@ -683,16 +683,16 @@ mod tests {
             ..wgpu::Limits::default()
         };
         // rows = 840 · 5000 = 4.2 M > 65535 · 64 = 4 194 240: the matmul grid's y is 65625
-        let e = check_limits(&cfg, shape(420, true, 4999), &huge).unwrap_err();
+        let e = check_limits(&cfg, shape(420, true, 4999), &huge, MatmulTile::LARGE).unwrap_err();
         assert!(matches!(e, Error::Unsupported(_)), "{e}");
         assert!(
             e.to_string().contains("matmul") && e.to_string().contains("65535"),
             "{e}"
         );
         // 838 · 5000 = 4.19 M rows: fits
-        assert!(check_limits(&cfg, shape(419, true, 4999), &huge).is_ok());
+        assert!(check_limits(&cfg, shape(419, true, 4999), &huge, MatmulTile::LARGE).is_ok());
         // attention's sequence dimension
-        let e = check_limits(&cfg, shape(40_000, true, 1), &huge).unwrap_err();
+        let e = check_limits(&cfg, shape(40_000, true, 1), &huge, MatmulTile::LARGE).unwrap_err();
         assert!(e.to_string().contains("attention"), "{e}");
     }
 }

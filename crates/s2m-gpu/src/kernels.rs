@@ -9,16 +9,153 @@
 
 use crate::shaders;
 
-/// Matmul workgroup threads along the output columns (`WG_X` override).
-pub const MATMUL_WG_X: u32 = 16;
-/// Matmul workgroup threads along the output rows (`WG_Y` override).
-pub const MATMUL_WG_Y: u32 = 16;
-/// Matmul register block (the shader's `TM` = `TN` constants).
+/// Matmul register block (the shader's `TM` = `TN` constants): every thread computes a
+/// `MATMUL_REG × MATMUL_REG` block of outputs.
 pub const MATMUL_REG: u32 = 4;
-/// Output tile rows of one matmul workgroup.
-pub const MATMUL_BM: u32 = MATMUL_WG_Y * MATMUL_REG;
-/// Output tile columns of one matmul workgroup.
-pub const MATMUL_BN: u32 = MATMUL_WG_X * MATMUL_REG;
+/// The matmul slab depth staged in workgroup memory per iteration (the shader's `BK`).
+pub const MATMUL_BK: u32 = 16;
+
+/// The matmul tile: threads per workgroup along the output columns (`wg_x`, the shader's `WG_X`
+/// override) and rows (`wg_y`, `WG_Y`). A workgroup covers `bm() × bn()` = `(4·wg_y) × (4·wg_x)`
+/// outputs. Every tile accumulates each output over k in the same order, so all tiles give
+/// bit-identical results (a test checks it); they differ only in speed.
+///
+/// Chosen per adapter by [`MatmulTile::for_adapter`], or forced with the `S2M_GPU_MATMUL_TILE`
+/// variable (`WGXxWGY`, e.g. `8x8`; see [`MatmulTile::parse`]), which
+/// `cargo run --release -p s2m-gpu --example report` sweeps to measure a card.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MatmulTile {
+    pub wg_x: u32,
+    pub wg_y: u32,
+}
+
+impl MatmulTile {
+    /// 256 threads, a 64 × 64 output tile: desktop GPUs (the default).
+    pub const LARGE: MatmulTile = MatmulTile { wg_x: 16, wg_y: 16 };
+    /// 128 threads, 32 rows × 64 columns.
+    pub const WIDE: MatmulTile = MatmulTile { wg_x: 16, wg_y: 8 };
+    /// 64 threads, a 32 × 32 output tile: mobile GPUs and small limits.
+    pub const SMALL: MatmulTile = MatmulTile { wg_x: 8, wg_y: 8 };
+    /// Every tile the kernels are built and tested for, largest first.
+    pub const ALL: [MatmulTile; 4] = [
+        MatmulTile::LARGE,
+        MatmulTile::WIDE,
+        MatmulTile { wg_x: 8, wg_y: 16 },
+        MatmulTile::SMALL,
+    ];
+
+    /// Output tile rows of one workgroup.
+    pub fn bm(self) -> u32 {
+        self.wg_y * MATMUL_REG
+    }
+
+    /// Output tile columns of one workgroup.
+    pub fn bn(self) -> u32 {
+        self.wg_x * MATMUL_REG
+    }
+
+    /// Threads per workgroup.
+    pub fn invocations(self) -> u32 {
+        self.wg_x * self.wg_y
+    }
+
+    /// Workgroup memory of one workgroup, bytes: the x slab (`bm × BK`) and the w slab
+    /// (`BK × bn`) of f32.
+    pub fn workgroup_bytes(self) -> u32 {
+        4 * MATMUL_BK * (self.bm() + self.bn())
+    }
+
+    /// Whether the device `limits` can run this tile; `Err` says which limit it exceeds.
+    pub fn check(self, limits: &wgpu::Limits) -> std::result::Result<(), String> {
+        let mut over = Vec::new();
+        if self.invocations() > limits.max_compute_invocations_per_workgroup {
+            over.push(format!(
+                "{} threads > max_compute_invocations_per_workgroup {}",
+                self.invocations(),
+                limits.max_compute_invocations_per_workgroup
+            ));
+        }
+        if self.wg_x > limits.max_compute_workgroup_size_x {
+            over.push(format!(
+                "{} > max_compute_workgroup_size_x {}",
+                self.wg_x, limits.max_compute_workgroup_size_x
+            ));
+        }
+        if self.wg_y > limits.max_compute_workgroup_size_y {
+            over.push(format!(
+                "{} > max_compute_workgroup_size_y {}",
+                self.wg_y, limits.max_compute_workgroup_size_y
+            ));
+        }
+        if self.workgroup_bytes() > limits.max_compute_workgroup_storage_size {
+            over.push(format!(
+                "{} B of workgroup memory > max_compute_workgroup_storage_size {}",
+                self.workgroup_bytes(),
+                limits.max_compute_workgroup_storage_size
+            ));
+        }
+        if over.is_empty() { Ok(()) } else { Err(over.join(", ")) }
+    }
+
+    /// Parse `WGXxWGY` (e.g. `16x16`, `8x8`): one of [`MatmulTile::ALL`].
+    pub fn parse(s: &str) -> Option<MatmulTile> {
+        let (x, y) = s.trim().split_once(['x', 'X', '×'])?;
+        let tile = MatmulTile {
+            wg_x: x.trim().parse().ok()?,
+            wg_y: y.trim().parse().ok()?,
+        };
+        MatmulTile::ALL.contains(&tile).then_some(tile)
+    }
+
+    /// The tile for an adapter, and why. By vendor: mobile GPUs (Arm Mali, Qualcomm Adreno,
+    /// Imagination PowerVR), whose cores run few threads per workgroup well and have little
+    /// workgroup memory, get [`Self::SMALL`]; Intel GPUs [`Self::WIDE`] (128 threads); everything
+    /// else (NVIDIA, AMD, Apple, software) [`Self::LARGE`]. Then the largest tile in
+    /// [`Self::ALL`] not above that one which the `limits` allow. These are design choices from
+    /// the vendors' published optimisation guides' workgroup-size advice, not measurements of
+    /// ours: no hardware GPU was available to tune them (BENCHMARKS.md); the report example's
+    /// sweep measures them on a real card.
+    pub fn for_adapter(info: &wgpu::AdapterInfo, limits: &wgpu::Limits) -> (MatmulTile, String) {
+        const ARM: u32 = 0x13B5;
+        const QUALCOMM: u32 = 0x5143;
+        const IMAGINATION: u32 = 0x1010;
+        const INTEL: u32 = 0x8086;
+        let (wanted, why) = match info.vendor {
+            ARM | QUALCOMM | IMAGINATION => (MatmulTile::SMALL, "mobile GPU vendor"),
+            INTEL => (MatmulTile::WIDE, "Intel GPU"),
+            _ => (MatmulTile::LARGE, "default"),
+        };
+        let start = MatmulTile::ALL.iter().position(|&t| t == wanted).unwrap_or(0);
+        for &t in &MatmulTile::ALL[start..] {
+            if t.check(limits).is_ok() {
+                let why = if t == wanted {
+                    why.to_string()
+                } else {
+                    format!("{why}; {wanted} exceeds the adapter's limits")
+                };
+                return (t, why);
+            }
+        }
+        (
+            MatmulTile::SMALL,
+            "no tile fits the limits; the smallest (the device will refuse it)".into(),
+        )
+    }
+}
+
+impl std::fmt::Display for MatmulTile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}x{} threads ({}×{} outputs)",
+            self.wg_x,
+            self.wg_y,
+            self.bm(),
+            self.bn()
+        )
+    }
+}
+
 /// Attention threads per workgroup (keys per softmax chunk; a power of two).
 pub const ATTENTION_WG: u32 = 64;
 /// Longest sequence `attention.wgsl`'s `main_resident` keeps in workgroup memory (its
@@ -227,6 +364,7 @@ struct Family {
 /// All pipelines and bind-group layouts (built once).
 #[derive(Debug)]
 pub struct Kernels {
+    matmul_tile: MatmulTile,
     matmul_fam: Family,
     /// `[x4 as usize][act]`
     matmul: [[wgpu::ComputePipeline; 3]; 2],
@@ -313,12 +451,16 @@ fn pipeline(
 }
 
 impl Kernels {
-    /// Compile every shader and build every pipeline (call inside an error scope).
-    pub fn new(device: &wgpu::Device) -> Self {
+    /// Compile every shader and build every pipeline (call inside an error scope), the matmuls
+    /// with `matmul_tile` (check it against the limits first: [`MatmulTile::check`]).
+    pub fn new(device: &wgpu::Device, matmul_tile: MatmulTile) -> Self {
         use Access::{Read, ReadWrite};
         let (matmul_fam, pl) = family(device, "matmul", &[Read, Read, Read, ReadWrite]);
         let m = shaders::MATMUL.module(device);
-        let wg = [("WG_X", f64::from(MATMUL_WG_X)), ("WG_Y", f64::from(MATMUL_WG_Y))];
+        let wg = [
+            ("WG_X", f64::from(matmul_tile.wg_x)),
+            ("WG_Y", f64::from(matmul_tile.wg_y)),
+        ];
         let mm = |act: f64, x4: bool, label: &str| {
             let x4 = ("X4", if x4 { 1.0 } else { 0.0 });
             pipeline(device, &pl, &m, label, "main", &[wg[0], wg[1], ("ACT", act), x4])
@@ -363,6 +505,7 @@ impl Kernels {
         let peak = pipeline(device, &pl, &m, "peak", "main", &flat);
 
         Self {
+            matmul_tile,
             matmul_fam,
             matmul,
             attention_fam,
@@ -380,6 +523,16 @@ impl Kernels {
             peak_fam,
             peak,
         }
+    }
+
+    /// The matmul tile the pipelines were built with.
+    pub fn matmul_tile(&self) -> MatmulTile {
+        self.matmul_tile
+    }
+
+    /// Workgroup counts of a matmul producing `[m, n]` with this tile.
+    pub fn matmul_groups(&self, m: usize, n: usize) -> [u32; 3] {
+        matmul_groups(self.matmul_tile, m, n)
     }
 
     /// The pipeline of `kernel`.
@@ -455,9 +608,9 @@ impl Kernels {
     }
 }
 
-/// Workgroup counts of a matmul producing `[m, n]`.
-pub fn matmul_groups(m: usize, n: usize) -> [u32; 3] {
-    [(n as u32).div_ceil(MATMUL_BN), (m as u32).div_ceil(MATMUL_BM), 1]
+/// Workgroup counts of a matmul producing `[m, n]` with `tile`.
+pub fn matmul_groups(tile: MatmulTile, m: usize, n: usize) -> [u32; 3] {
+    [(n as u32).div_ceil(tile.bn()), (m as u32).div_ceil(tile.bm()), 1]
 }
 
 /// Workgroup counts `(x, y, 1)` covering `items` work items of `per_group` each, folded into
@@ -477,11 +630,51 @@ mod tests {
 
     #[test]
     fn geometry() {
-        assert_eq!(matmul_groups(1, 1), [1, 1, 1]);
-        assert_eq!(matmul_groups(65, 129), [3, 2, 1]);
+        assert_eq!(matmul_groups(MatmulTile::LARGE, 1, 1), [1, 1, 1]);
+        assert_eq!(matmul_groups(MatmulTile::LARGE, 65, 129), [3, 2, 1]);
+        assert_eq!(matmul_groups(MatmulTile::SMALL, 65, 129), [5, 3, 1]);
+        assert_eq!(matmul_groups(MatmulTile::WIDE, 65, 129), [3, 3, 1]);
         assert_eq!(flat_groups(0, 256), [1, 1, 1]);
         assert_eq!(flat_groups(257, 256), [2, 1, 1]);
         let g = flat_groups(70_000 * 256, 256);
         assert!(g[0] as u64 * g[1] as u64 >= 70_000 && g[0] <= 65535);
+    }
+
+    #[test]
+    fn tiles_parse_check_and_choose() {
+        assert_eq!(MatmulTile::parse("16x16"), Some(MatmulTile::LARGE));
+        assert_eq!(MatmulTile::parse(" 8X8 "), Some(MatmulTile::SMALL));
+        assert_eq!(MatmulTile::parse("16x8"), Some(MatmulTile::WIDE));
+        for bad in ["", "16", "x8", "7x7", "32x32", "16x16x1", "-8x8"] {
+            assert_eq!(MatmulTile::parse(bad), None, "{bad:?}");
+        }
+        // 16 × 16: 256 threads, (64 + 64) × 16 × 4 B = 8 KiB of workgroup memory
+        assert_eq!(
+            (MatmulTile::LARGE.invocations(), MatmulTile::LARGE.workgroup_bytes()),
+            (256, 8192)
+        );
+        let webgpu = wgpu::Limits::default();
+        assert!(MatmulTile::ALL.iter().all(|t| t.check(&webgpu).is_ok()));
+        let small = wgpu::Limits {
+            max_compute_invocations_per_workgroup: 128,
+            ..wgpu::Limits::default()
+        };
+        let err = MatmulTile::LARGE.check(&small).unwrap_err();
+        assert!(
+            err.contains("256 threads > max_compute_invocations_per_workgroup 128"),
+            "{err}"
+        );
+
+        let info = |vendor: u32| wgpu::AdapterInfo {
+            vendor,
+            ..wgpu::AdapterInfo::new(wgpu::DeviceType::DiscreteGpu, wgpu::Backend::Vulkan)
+        };
+        assert_eq!(MatmulTile::for_adapter(&info(0x10DE), &webgpu).0, MatmulTile::LARGE);
+        assert_eq!(MatmulTile::for_adapter(&info(0x13B5), &webgpu).0, MatmulTile::SMALL);
+        assert_eq!(MatmulTile::for_adapter(&info(0x8086), &webgpu).0, MatmulTile::WIDE);
+        // NVIDIA under a 128-thread limit: the largest tile that fits, and the reason says so
+        let (t, why) = MatmulTile::for_adapter(&info(0x10DE), &small);
+        assert_eq!(t, MatmulTile::WIDE);
+        assert!(why.contains("exceeds the adapter's limits"), "{why}");
     }
 }

@@ -6,7 +6,6 @@ use ndarray::{Array2, ArrayView1, ArrayView2};
 
 use crate::kernels::{
     Act, AttentionParams, ElementwiseParams, FLAT_WG, Kernel, LayerNormParams, MatmulParams, StepParams, flat_groups,
-    matmul_groups,
 };
 use crate::weights::relayout_linear;
 use crate::{Error, GpuContext, Result};
@@ -80,7 +79,7 @@ pub fn linear(
         &[&contiguous(x), &relayout_linear(w), &b.to_vec(), &y],
         3,
         m * n,
-        matmul_groups(m, n),
+        ctx.kernels().matmul_groups(m, n),
     )?;
     Array2::from_shape_vec((m, n), out).map_err(|e| Error::InvalidArgument(e.to_string()))
 }

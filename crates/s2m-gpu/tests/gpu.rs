@@ -236,21 +236,15 @@ fn gpu(test: &str) -> (MutexGuard<'static, ()>, Arc<GpuContext>) {
     }
 }
 
-/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests
-/// (`--include-ignored` or `--ignored`) and an adapter must exist.
+/// Not ignored: with `S2M_REQUIRE_GPU=1` (CI) this binary must run its GPU tests and an adapter
+/// must exist (the shared check, `testing::gpu_tests_run_when_required`).
 #[test]
 fn gpu_tests_run_when_required() {
-    if std::env::var("S2M_REQUIRE_GPU").as_deref() != Ok("1") {
-        return;
-    }
-    let args: Vec<String> = std::env::args().collect();
-    assert!(
-        args.iter().any(|a| a == "--include-ignored" || a == "--ignored"),
-        "S2M_REQUIRE_GPU=1 but the GPU tests are ignored in this run: pass `-- --include-ignored` (args {args:?})"
-    );
-    if let Err(e) = GpuContext::new(AdapterPolicy::AllowSoftware) {
-        panic!("S2M_REQUIRE_GPU=1 but no GPU adapter: {e}");
-    }
+    s2m_core::testing::gpu_tests_run_when_required(|| {
+        GpuContext::new(AdapterPolicy::AllowSoftware)
+            .map(drop)
+            .map_err(|e| e.to_string())
+    });
 }
 
 /// GPU-vs-CPU regression bar per op and per forward (NMSE). SPEC §9's bar, 1e-7, is the
@@ -743,4 +737,75 @@ fn fixture_model_forward_matches_golden_and_cpu() {
             1e-5,
         );
     }
+}
+
+// ---------------------------------------------------------------- matmul tiles
+
+/// Every matmul tile (`MatmulTile::ALL`, the per-adapter choices and `S2M_GPU_MATMUL_TILE`'s
+/// values) gives BIT-IDENTICAL results: each output is accumulated over k in the same order
+/// whatever the tile, so a tile can be chosen for speed alone. Checked on ragged matmuls (tile
+/// edges in both dimensions, both x-load variants) and on a whole guided sample, each tile in
+/// its own context against the shared context's tile, and against the CPU (NMSE ≤ OP_BAR).
+/// A tile whose edge handling drops or double-counts a row or a column fails the equality.
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn every_matmul_tile_gives_identical_results() {
+    use s2m_gpu::kernels::MatmulTile;
+    let (_g, ctx) = gpu("every_matmul_tile_gives_identical_results");
+    let mut r = Rng::new(31);
+    let shapes = [(1, 1, 1), (65, 17, 129), (130, 33, 3), (33, 20, 65), (70, 64, 200)];
+    let inputs: Vec<_> = shapes
+        .iter()
+        .map(|&(m, k, n)| (r.a2(m, k, 1.0), r.linear(k, n)))
+        .collect();
+    let run_linears = |c: &GpuContext| -> Vec<Array2<f32>> {
+        inputs
+            .iter()
+            .map(|(x, lin)| s2m_gpu::ops::linear(c, x.view(), lin.weight.view(), lin.bias.view(), Act::Gelu).unwrap())
+            .collect()
+    };
+    let mdm = random_mdm(denoiser_config(32, 2, 2, 64, 16), 32);
+    let sched = schedule("ddim4");
+    let prosody = Rng::new(33).a2(2, 16, 0.3);
+    let noise = Noise::from_seed(34);
+    let run_sample = |c: &Arc<GpuContext>| -> Array3<f32> {
+        let mut s = GpuSampler::new(Arc::clone(c), &mdm).unwrap();
+        s.sample(&ddim_cfg_request(prosody.view(), 70, &sched, &noise)).unwrap()
+    };
+    let base_tile = ctx.kernels().matmul_tile();
+    let base = run_linears(&ctx);
+    for (((x, lin), got), &(m, k, n)) in inputs.iter().zip(&base).zip(&shapes) {
+        let want = lin.forward(x.view()).mapv(ops::gelu);
+        nmse_arrays(
+            &format!("matmul+gelu {m}x{k}x{n}, tile {base_tile}"),
+            got,
+            &want,
+            OP_BAR,
+        );
+    }
+    let base_sample = run_sample(&ctx);
+    let mut tried = 0;
+    for tile in MatmulTile::ALL {
+        if tile == base_tile {
+            continue;
+        }
+        let c = Arc::new(GpuContext::with_matmul_tile(AdapterPolicy::AllowSoftware, tile).unwrap());
+        assert_eq!(c.kernels().matmul_tile(), tile);
+        for ((got, want), &(m, k, n)) in run_linears(&c).iter().zip(&base).zip(&shapes) {
+            let d = diff(got.as_slice().unwrap(), want.as_slice().unwrap());
+            // bit-identical: max abs difference exactly 0
+            assert!(
+                d.max_abs == 0.0,
+                "matmul {m}x{k}x{n}: tile {tile} differs from tile {base_tile}: {d:?}"
+            );
+        }
+        let got = run_sample(&c);
+        let d = diff(got.as_slice().unwrap(), base_sample.as_slice().unwrap());
+        assert!(
+            d.max_abs == 0.0,
+            "guided sample: tile {tile} differs from tile {base_tile}: {d:?}"
+        );
+        tried += 1;
+    }
+    assert_eq!(tried, MatmulTile::ALL.len() - 1);
 }

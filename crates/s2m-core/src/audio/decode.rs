@@ -73,6 +73,7 @@ pub struct AudioInfo {
 pub struct AudioReader {
     source: Source,
     info: AudioInfo,
+    path: PathBuf,
 }
 
 #[derive(Debug)]
@@ -119,6 +120,7 @@ impl AudioReader {
                     return Ok(Self {
                         source: Source::Wav(w),
                         info,
+                        path: path.to_owned(),
                     });
                 }
                 Err(e) => e,
@@ -132,6 +134,7 @@ impl AudioReader {
                 Ok((s, info)) => Ok(Self {
                     source: Source::Symphonia(Box::new(s)),
                     info,
+                    path: path.to_owned(),
                 }),
                 Err(sym @ (Error::Io { .. } | Error::AudioContent(_))) => Err(sym),
                 Err(sym) => Err(Error::Audio {
@@ -148,7 +151,13 @@ impl AudioReader {
         Ok(Self {
             source: Source::Symphonia(Box::new(s)),
             info,
+            path: path.to_owned(),
         })
+    }
+
+    /// The file this reader reads (what its errors name).
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Sample rate in Hz (never 0).
@@ -208,6 +217,18 @@ fn hound_refuses_encoding(head: &[u8], whole: bool) -> bool {
         at = at.saturating_add(8).saturating_add(size).saturating_add(size & 1);
     }
     !whole
+}
+
+/// A resampling or content error about the audio of `path` as an [`Error::Audio`] naming it
+/// (other errors, which name their file already, are returned as they are).
+pub(crate) fn naming(path: &Path, e: Error) -> Error {
+    match e {
+        Error::AudioContent(msg) | Error::InvalidArgument(msg) => Error::Audio {
+            path: path.to_owned(),
+            msg,
+        },
+        other => other,
+    }
 }
 
 /// The message of an error about a file, without the file's name.
@@ -583,9 +604,11 @@ impl Stream16k {
         Self::new(AudioReader::open(path, downmix)?)
     }
 
-    /// Resample an open reader to 16 kHz (errors as [`StreamingResampler::new`]'s).
+    /// Resample an open reader to 16 kHz (errors as [`StreamingResampler::new`]'s, as an
+    /// [`Error::Audio`] naming the reader's file).
     pub fn new(reader: AudioReader) -> Result<Self> {
-        let resampler = StreamingResampler::new(reader.sample_rate(), SAMPLE_RATE)?;
+        let resampler =
+            StreamingResampler::new(reader.sample_rate(), SAMPLE_RATE).map_err(|e| naming(reader.path(), e))?;
         Ok(Self {
             reader,
             resampler,
@@ -760,6 +783,25 @@ mod tests {
         // one symphonia may find it further on.
         assert!(!hound_refuses_encoding(b"RIFF\0\0\0\0WAVE", true));
         assert!(hound_refuses_encoding(b"RIFF\0\0\0\0WAVE", false));
+    }
+
+    /// A rate the resampler refuses is an audio error naming the file on the streaming path
+    /// too (it used to reach the caller unnamed).
+    #[test]
+    fn stream16k_names_the_file_when_the_rate_cannot_be_resampled() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write(dir.path(), "fast.wav", 1, 8, SampleFormat::Int, 100);
+        let mut b = std::fs::read(&p).unwrap();
+        b[24..28].copy_from_slice(&u32::MAX.to_le_bytes()); // rate
+        b[28..32].copy_from_slice(&u32::MAX.to_le_bytes()); // byte rate = rate × 1
+        std::fs::write(&p, &b).unwrap();
+        match Stream16k::open(&p, Downmix::Average) {
+            Err(Error::Audio { path, msg }) => {
+                assert_eq!(path, p);
+                assert!(msg.contains("cannot resample 4294967295 Hz"), "{msg}");
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     /// hound's refusals keep their messages and kinds through `read_audio`; an extension that

@@ -38,6 +38,7 @@ use ndarray::{Array1, Array2};
 
 use crate::error::{Error, Result};
 
+pub(crate) use decode::naming;
 pub use decode::{AudioInfo, AudioReader, STREAM_BLOCK, Stream16k, probe_audio, read_audio};
 pub use fbank::{
     FRAME_LENGTH, FRAME_SHIFT, Fbank, HIGH_FREQ, LOG_FLOOR, LOW_FREQ, N_FFT, NUM_MEL_BINS, PREEMPHASIS, mel_banks,

@@ -13,6 +13,14 @@
 //!
 //! Decoding streams through hound's sample iterator (`WavStream`, one frame at a time), which
 //! [`read_wav_from`] drains and [`AudioReader`](super::AudioReader) reads on demand.
+//!
+//! Before hound sees a file, [`scan_header`] walks its RIFF chunks up to the data chunk itself
+//! (at most [`MAX_HEADER_SCAN`] bytes, sizes checked against what the file holds). hound 3.5
+//! mis-reads two legal layouts: it skips an odd-sized chunk without its pad byte, and reads 4
+//! bytes of a `fact` chunk whatever its size; either puts it off the chunk boundaries. Only
+//! for those layouts is hound handed a normalised header (the `fmt ` chunks and the `data`
+//! chunk header, nothing else) followed by the rest of the file, read on from where the scan
+//! stopped: the samples are never copied. Every other file reaches hound byte for byte as it is.
 
 use std::io::Read;
 use std::path::Path;
@@ -33,6 +41,82 @@ const MAX_RESERVE: usize = 1 << 22;
 /// ([`AudioReader`](super::AudioReader), [`Stream16k`](super::Stream16k)) have none.
 pub const MAX_WAV_SAMPLES: usize = 1 << 28;
 
+/// Most bytes before the data chunk's samples that [`scan_header`] reads (1 MiB); a file whose
+/// chunks before `data` are longer goes to hound as it is.
+const MAX_HEADER_SCAN: usize = 1 << 20;
+
+/// What hound reads: the header bytes [`scan_header`] consumed (verbatim, or normalised), then
+/// the rest of the stream.
+pub(crate) type Scanned<R> = std::io::Chain<std::io::Cursor<Vec<u8>>, R>;
+
+/// Walk the RIFF chunks of `reader` up to the `data` chunk header (see the module docs) and
+/// return what hound should read: the same bytes, or — when a chunk before `data` has an odd
+/// size (a pad byte follows it) or a `fact` chunk is not 4 bytes long, which hound 3.5 mis-skips
+/// — `RIFF`, `WAVE`, the `fmt ` chunks and the `data` chunk header, followed by the rest of
+/// `reader` (with no `fmt ` chunk, hound then says so). Anything the walk cannot follow (not
+/// RIFF/WAVE, a truncated chunk, a size beyond the file or [`MAX_HEADER_SCAN`]) goes to hound
+/// unchanged, so its
+/// verdict and messages stay what they were.
+pub(crate) fn scan_header<R: Read>(mut reader: R) -> std::io::Result<Scanned<R>> {
+    let mut head = Vec::with_capacity(64);
+    // Read until `head` holds `n` bytes; false when the stream ends first.
+    let mut fill = |head: &mut Vec<u8>, n: usize| -> std::io::Result<bool> {
+        let want = n.saturating_sub(head.len()) as u64;
+        (&mut reader).take(want).read_to_end(head)?;
+        Ok(head.len() >= n)
+    };
+    let normalised = 'walk: {
+        if !fill(&mut head, 12)? || &head[..4] != b"RIFF" || &head[8..12] != b"WAVE" {
+            break 'walk None;
+        }
+        // Every fmt chunk (hound checks each; the last one before data counts).
+        let mut fmts: Vec<std::ops::Range<usize>> = Vec::new();
+        let mut misread = false;
+        loop {
+            let at = head.len();
+            if !fill(&mut head, at + 8)? {
+                break 'walk None;
+            }
+            let id = [head[at], head[at + 1], head[at + 2], head[at + 3]];
+            let size = u32::from_le_bytes([head[at + 4], head[at + 5], head[at + 6], head[at + 7]]);
+            if &id == b"data" {
+                if !misread {
+                    break 'walk None;
+                }
+                let mut h = b"RIFF\0\0\0\0WAVE".to_vec();
+                for f in fmts {
+                    h.extend_from_slice(&head[f]);
+                }
+                h.extend_from_slice(&head[at..at + 8]);
+                let riff = (h.len() as u64 - 8 + u64::from(size)).min(u64::from(u32::MAX));
+                h[4..8].copy_from_slice(&(riff as u32).to_le_bytes());
+                break 'walk Some(h);
+            }
+            // The body and, after an odd size, its pad byte; never past the scan limit.
+            let body = size as usize;
+            let Some(end) = (at + 8)
+                .checked_add(body)
+                .and_then(|e| e.checked_add(body & 1))
+                .filter(|&e| e <= MAX_HEADER_SCAN)
+            else {
+                break 'walk None;
+            };
+            if !fill(&mut head, end)? {
+                break 'walk None;
+            }
+            match &id {
+                b"fmt " => fmts.push(at..at + 8 + body),
+                b"fact" if size != 4 => misread = true,
+                _ => {}
+            }
+            if size % 2 == 1 {
+                misread = true;
+            }
+        }
+    };
+    Ok(std::io::Cursor::new(normalised.unwrap_or(head)).chain(reader))
+}
+
 /// What a WAV header says, read without decoding any sample ([`read_wav_header`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct WavHeader {
@@ -51,16 +135,15 @@ pub fn read_wav_header(path: &Path) -> Result<WavHeader> {
         path: path.to_owned(),
         source,
     })?;
-    let reader = WavReader::new(std::io::BufReader::new(file)).map_err(|e| Error::Audio {
+    let err = |msg: String| Error::Audio {
         path: path.to_owned(),
-        msg: header_error(&e),
-    })?;
+        msg,
+    };
+    let scanned = scan_header(std::io::BufReader::new(file)).map_err(|e| err(format!("read error: {e}")))?;
+    let reader = WavReader::new(scanned).map_err(|e| err(header_error(&e)))?;
     let spec = reader.spec();
     if spec.sample_rate == 0 {
-        return Err(Error::Audio {
-            path: path.to_owned(),
-            msg: "sample rate is 0 Hz in the fmt chunk".into(),
-        });
+        return Err(err("sample rate is 0 Hz in the fmt chunk".into()));
     }
     Ok(WavHeader {
         sample_rate: spec.sample_rate,
@@ -97,8 +180,8 @@ pub fn read_wav_from<R: Read>(reader: R, name: &Path, downmix: Downmix) -> Resul
 /// hound's sample iterator, by sample type.
 enum Samples<R: Read> {
     /// Integer PCM and the scale `1 / 2^(bits-1)`.
-    Int(hound::WavIntoSamples<R, i32>, f64),
-    Float(hound::WavIntoSamples<R, f32>),
+    Int(hound::WavIntoSamples<Scanned<R>, i32>, f64),
+    Float(hound::WavIntoSamples<Scanned<R>, f32>),
 }
 
 /// A WAV file decoded frame by frame through hound's sample iterator: memory is one frame,
@@ -136,7 +219,8 @@ impl<R: Read> WavStream<R> {
             path: name.to_owned(),
             msg,
         };
-        let reader = WavReader::new(reader).map_err(|e| err(header_error(&e)))?;
+        let scanned = scan_header(reader).map_err(|e| err(format!("read error: {e}")))?;
+        let reader = WavReader::new(scanned).map_err(|e| err(header_error(&e)))?;
         let spec = reader.spec();
         if spec.sample_rate == 0 {
             return Err(err("sample rate is 0 Hz in the fmt chunk".into()));
@@ -499,6 +583,93 @@ mod tests {
         b.extend_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
         b.extend_from_slice(&base[36..]);
         assert!(read_wav_bytes(&b, Downmix::Average).is_err());
+    }
+
+    /// A RIFF/WAVE file of these chunks, each padded to an even size (the RIFF size right).
+    fn riff(chunks: &[(&[u8; 4], &[u8])]) -> Vec<u8> {
+        let mut body = b"WAVE".to_vec();
+        for (id, data) in chunks {
+            body.extend_from_slice(*id);
+            body.extend_from_slice(&(data.len() as u32).to_le_bytes());
+            body.extend_from_slice(data);
+            if data.len() % 2 == 1 {
+                body.push(0);
+            }
+        }
+        let mut b = b"RIFF".to_vec();
+        b.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        b.extend(body);
+        b
+    }
+
+    /// Layouts hound 3.5 mis-reads (an odd chunk's pad byte, a fact chunk longer than 4
+    /// bytes) decode to exactly the plain file's samples; the plain layouts reach hound byte
+    /// for byte.
+    #[test]
+    fn chunk_layouts_hound_misreads_are_normalised() {
+        let plain = wav_bytes(spec(2, 16, SampleFormat::Int), 300);
+        let (fmt, data) = (&plain[20..36], &plain[44..]);
+        let want = read_wav_bytes(&plain, Downmix::Average).unwrap();
+        let fact8 = [0x2c, 1, 0, 0, 0, 0, 0, 0];
+        let fact4 = [0x2c, 1, 0, 0];
+        // The same rate as mono: channels 1, byte rate 2·rate, block align 2.
+        let mut fmt_mono = fmt.to_vec();
+        fmt_mono[2] = 1;
+        fmt_mono[8..12].copy_from_slice(&(22050u32 * 2).to_le_bytes());
+        fmt_mono[12] = 2;
+        let misread: [&[(&[u8; 4], &[u8])]; 6] = [
+            &[(b"fmt ", fmt), (b"junk", b"abc"), (b"data", data)],
+            &[(b"junk", b"a"), (b"fmt ", fmt), (b"data", data)],
+            &[(b"fmt ", fmt), (b"fact", &fact8), (b"data", data)],
+            &[(b"fmt ", fmt), (b"fact", &fact8[..2]), (b"data", data)],
+            &[
+                (b"fmt ", fmt),
+                (b"fact", &fact8[..5]),
+                (b"LIST", b"xyz"),
+                (b"data", data),
+            ],
+            // Two fmt chunks: hound reads both and the last one counts.
+            &[(b"fmt ", &fmt_mono), (b"odd ", b"q"), (b"fmt ", fmt), (b"data", data)],
+        ];
+        for (k, chunks) in misread.into_iter().enumerate() {
+            let bytes = riff(chunks);
+            let got = read_wav_bytes(&bytes, Downmix::Average).unwrap_or_else(|e| panic!("layout {k}: {e}"));
+            assert_eq!(got, want, "layout {k}");
+            // The stream hound reads is the normalised header, then the file from the samples on.
+            let mut seen = Vec::new();
+            scan_header(&bytes[..]).unwrap().read_to_end(&mut seen).unwrap();
+            assert!(seen.ends_with(&plain[12..]), "layout {k}");
+            assert_eq!(seen.len() - plain.len(), if k == 5 { 24 } else { 0 }, "layout {k}");
+        }
+        // Layouts hound reads right (and ones it refuses) reach it as they are.
+        let same: [Vec<u8>; 6] = [
+            plain.clone(),
+            riff(&[(b"fmt ", fmt), (b"fact", &fact4), (b"data", data)]),
+            riff(&[(b"LIST", b"abcd"), (b"fmt ", fmt), (b"data", data)]),
+            riff(&[(b"fmt ", fmt), (b"data", data), (b"junk", b"abc")]),
+            riff(&[(b"junk", b"abcd"), (b"data", data)]), // no fmt before data: hound's error
+            plain[..40].to_vec(),                         // truncated header
+        ];
+        for (k, bytes) in same.iter().enumerate() {
+            let mut seen = Vec::new();
+            scan_header(&bytes[..]).unwrap().read_to_end(&mut seen).unwrap();
+            assert_eq!(&seen, bytes, "layout {k}");
+        }
+        assert_eq!(read_wav_bytes(&same[1], Downmix::Average).unwrap(), want);
+        let e = read_wav_bytes(&same[4], Downmix::Average).unwrap_err().to_string();
+        assert!(e.contains("missing fmt chunk"), "{e}");
+        // ... also after an odd chunk (hound alone lost its way and said "truncated header").
+        let e = read_wav_bytes(&riff(&[(b"junk", b"abc"), (b"data", data)]), Downmix::Average)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing fmt chunk"), "{e}");
+        // A chunk claiming more than the scan limit (or the file) is left to hound.
+        let mut huge = riff(&[(b"fmt ", fmt), (b"junk", b"abc"), (b"data", data)]);
+        huge[40..44].copy_from_slice(&0xFFFF_FFF1u32.to_le_bytes());
+        let mut seen = Vec::new();
+        scan_header(&huge[..]).unwrap().read_to_end(&mut seen).unwrap();
+        assert_eq!(seen, huge);
+        assert!(read_wav_bytes(&huge, Downmix::Average).is_err());
     }
 
     #[test]

@@ -27,7 +27,7 @@ pub trait Denoise {
         let _ = ws;
         let y = self.denoise(x_t, t, prosody)?;
         if y.shape() != x_t.shape() || out.len() != y.len() {
-            return Err(Error::Backend(format!(
+            return Err(Error::Internal(format!(
                 "denoiser returned shape {:?} at t = {t}, expected {:?}",
                 y.shape(),
                 x_t.shape()
@@ -167,7 +167,7 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                 i % dim
             )));
         }
-        Array3::from_shape_vec((batch, frames, dim), x).map_err(|e| Error::Backend(e.to_string()))
+        Array3::from_shape_vec((batch, frames, dim), x).map_err(|e| Error::Internal(e.to_string()))
     }
 }
 

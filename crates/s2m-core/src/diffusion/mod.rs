@@ -96,7 +96,7 @@ impl Noise {
         // A freshly allocated Array2 is in standard layout.
         let buf = out
             .as_slice_mut()
-            .ok_or_else(|| Error::Backend("non-contiguous buffer".into()))?;
+            .ok_or_else(|| Error::Internal("non-contiguous buffer".into()))?;
         self.x_t_into(b, buf)?;
         Ok(out)
     }
