@@ -372,17 +372,7 @@ pub fn feature_bias_layer_norm(
     eps: f64,
     stats: &mut [f64],
 ) {
-    with_unit_column_stride(x, |x| {
-        pulp::Arch::new().dispatch(FeatureLayerNorm {
-            x,
-            bias,
-            gamma,
-            beta,
-            eps,
-            stats,
-            relu: false,
-        })
-    });
+    feature_layer_norm(x, bias, gamma, beta, eps, stats, false);
 }
 
 /// Bias + ReLU + LayerNorm over the features of each token, fused (the ECAPA `TDNNBlock`
@@ -397,6 +387,20 @@ pub fn feature_bias_relu_layer_norm(
     eps: f64,
     stats: &mut [f64],
 ) {
+    feature_layer_norm(x, bias, gamma, beta, eps, stats, true);
+}
+
+/// The pass behind [`feature_bias_layer_norm`] (`relu` false) and
+/// [`feature_bias_relu_layer_norm`] (`relu` true).
+fn feature_layer_norm(
+    x: ArrayViewMut2<f32>,
+    bias: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f64,
+    stats: &mut [f64],
+    relu: bool,
+) {
     with_unit_column_stride(x, |x| {
         pulp::Arch::new().dispatch(FeatureLayerNorm {
             x,
@@ -405,7 +409,7 @@ pub fn feature_bias_relu_layer_norm(
             beta,
             eps,
             stats,
-            relu: true,
+            relu,
         })
     });
 }

@@ -323,9 +323,15 @@ pub enum Kernel {
     LayerNorm,
     Embed,
     Step,
+    /// `activations.wgsl` (feature `testing`: the parity tests' element-wise erf/GELU/SiLU).
+    #[cfg(feature = "testing")]
     Erf,
+    #[cfg(feature = "testing")]
     Gelu,
+    #[cfg(feature = "testing")]
     Silu,
+    /// `peak.wgsl` (feature `testing`: the report's FMA-throughput probe).
+    #[cfg(feature = "testing")]
     Peak,
 }
 
@@ -377,12 +383,43 @@ pub struct Kernels {
     embed: wgpu::ComputePipeline,
     step_fam: Family,
     step: wgpu::ComputePipeline,
+    #[cfg(feature = "testing")]
+    test: TestKernels,
+}
+
+/// The kernels only tests and the report use (feature `testing`): not built for inference.
+#[cfg(feature = "testing")]
+#[derive(Debug)]
+struct TestKernels {
     act_fam: Family,
     erf: wgpu::ComputePipeline,
     gelu: wgpu::ComputePipeline,
     silu: wgpu::ComputePipeline,
     peak_fam: Family,
     peak: wgpu::ComputePipeline,
+}
+
+#[cfg(feature = "testing")]
+impl TestKernels {
+    fn new(device: &wgpu::Device) -> Self {
+        let flat = [("WG", f64::from(FLAT_WG))];
+        let (act_fam, pl) = family(device, "activations", &[Access::ReadWrite]);
+        let m = shaders::ACTIVATIONS.module(device);
+        let erf = pipeline(device, &pl, &m, "erf", "erf_map", &flat);
+        let gelu = pipeline(device, &pl, &m, "gelu", "gelu_map", &flat);
+        let silu = pipeline(device, &pl, &m, "silu", "silu_map", &flat);
+        let (peak_fam, pl) = family(device, "peak", &[Access::ReadWrite]);
+        let m = shaders::PEAK.module(device);
+        let peak = pipeline(device, &pl, &m, "peak", "main", &flat);
+        Self {
+            act_fam,
+            erf,
+            gelu,
+            silu,
+            peak_fam,
+            peak,
+        }
+    }
 }
 
 /// Storage access of one binding after the uniform.
@@ -494,16 +531,6 @@ impl Kernels {
         let m = shaders::STEP.module(device);
         let step = pipeline(device, &pl, &m, "step", "main", &flat);
 
-        let (act_fam, pl) = family(device, "activations", &[ReadWrite]);
-        let m = shaders::ACTIVATIONS.module(device);
-        let erf = pipeline(device, &pl, &m, "erf", "erf_map", &flat);
-        let gelu = pipeline(device, &pl, &m, "gelu", "gelu_map", &flat);
-        let silu = pipeline(device, &pl, &m, "silu", "silu_map", &flat);
-
-        let (peak_fam, pl) = family(device, "peak", &[ReadWrite]);
-        let m = shaders::PEAK.module(device);
-        let peak = pipeline(device, &pl, &m, "peak", "main", &flat);
-
         Self {
             matmul_tile,
             matmul_fam,
@@ -516,12 +543,8 @@ impl Kernels {
             embed,
             step_fam,
             step,
-            act_fam,
-            erf,
-            gelu,
-            silu,
-            peak_fam,
-            peak,
+            #[cfg(feature = "testing")]
+            test: TestKernels::new(device),
         }
     }
 
@@ -550,10 +573,14 @@ impl Kernels {
             Kernel::LayerNorm => &self.layernorm,
             Kernel::Embed => &self.embed,
             Kernel::Step => &self.step,
-            Kernel::Erf => &self.erf,
-            Kernel::Gelu => &self.gelu,
-            Kernel::Silu => &self.silu,
-            Kernel::Peak => &self.peak,
+            #[cfg(feature = "testing")]
+            Kernel::Erf => &self.test.erf,
+            #[cfg(feature = "testing")]
+            Kernel::Gelu => &self.test.gelu,
+            #[cfg(feature = "testing")]
+            Kernel::Silu => &self.test.silu,
+            #[cfg(feature = "testing")]
+            Kernel::Peak => &self.test.peak,
         }
     }
 
@@ -564,8 +591,10 @@ impl Kernels {
             Kernel::LayerNorm => &self.layernorm_fam.layout,
             Kernel::Embed => &self.embed_fam.layout,
             Kernel::Step => &self.step_fam.layout,
-            Kernel::Erf | Kernel::Gelu | Kernel::Silu => &self.act_fam.layout,
-            Kernel::Peak => &self.peak_fam.layout,
+            #[cfg(feature = "testing")]
+            Kernel::Erf | Kernel::Gelu | Kernel::Silu => &self.test.act_fam.layout,
+            #[cfg(feature = "testing")]
+            Kernel::Peak => &self.test.peak_fam.layout,
         }
     }
 

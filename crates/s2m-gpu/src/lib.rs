@@ -21,6 +21,7 @@ pub mod context;
 pub mod error;
 pub mod forward;
 pub mod kernels;
+#[cfg(feature = "testing")]
 pub mod ops;
 pub mod sampler;
 pub mod shaders;

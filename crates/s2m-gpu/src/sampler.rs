@@ -13,7 +13,9 @@
 use std::sync::Arc;
 
 use ndarray::Array3;
-use s2m_core::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule, coefs};
+#[cfg(feature = "testing")]
+use s2m_core::diffusion::{Noise, SamplerKind, SpacedSchedule};
+use s2m_core::diffusion::{SampleRequest, Sampler, coefs};
 use s2m_core::mdm::Mdm;
 
 use crate::forward::{GpuDenoiser, Shape};
@@ -79,6 +81,7 @@ impl GpuSampler {
     /// CFG/step — and a wait for the device. Runs on whatever x the buffers hold (the update is
     /// applied to it). Not the sampling loop: [`Sampler::sample`] keeps two steps in flight
     /// and waits only at its final readback; `benches/gpu.rs` times `sample` itself.
+    #[cfg(feature = "testing")]
     pub fn bench_step(&mut self, batch: usize, frames: usize, schedule: &SpacedSchedule, j: usize) -> Result<()> {
         if j >= schedule.len() {
             return Err(Error::InvalidArgument(format!(

@@ -65,13 +65,15 @@ pub const STEP: Shader = Shader {
     file: "shaders/step.wgsl",
     parts: &[include_str!("../../../shaders/step.wgsl")],
 };
-/// Element-wise erf / GELU / SiLU.
+/// Element-wise erf / GELU / SiLU (the parity tests' kernels; feature `testing`).
+#[cfg(feature = "testing")]
 pub const ACTIVATIONS: Shader = Shader {
     name: "activations",
     file: "shaders/activations.wgsl",
     parts: &[MATH, include_str!("../../../shaders/activations.wgsl")],
 };
-/// FMA-throughput probe (performance report only).
+/// FMA-throughput probe (performance report only; feature `testing`).
+#[cfg(feature = "testing")]
 pub const PEAK: Shader = Shader {
     name: "peak",
     file: "shaders/peak.wgsl",
@@ -79,4 +81,8 @@ pub const PEAK: Shader = Shader {
 };
 
 /// Every program, for validation.
+#[cfg(feature = "testing")]
 pub const ALL: &[Shader] = &[MATMUL, ATTENTION, LAYERNORM, EMBED, STEP, ACTIVATIONS, PEAK];
+/// Every program inference uses.
+#[cfg(not(feature = "testing"))]
+pub const ALL: &[Shader] = &[MATMUL, ATTENTION, LAYERNORM, EMBED, STEP];
