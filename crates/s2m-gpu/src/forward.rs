@@ -618,7 +618,7 @@ impl GpuDenoiser {
 
     /// Benchmark hook: run one denoiser forward at timestep `t` on whatever the workspace holds,
     /// and wait for the device. No readback. (The guided step — uniform and noise writes,
-    /// forward, CFG + update — is [`crate::GpuSampler::bench_step`].)
+    /// forward, CFG + update — is `GpuSampler::bench_step`, feature `testing`.)
     pub fn run_resident(&self, t: usize) -> Result<()> {
         self.ctx.scoped("resident forward", || -> Result<()> {
             let mut enc = self
