@@ -26,7 +26,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import wave
 from pathlib import Path
 
 import numpy as np
@@ -34,40 +33,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "weights-export" / "src"))
 
-GUIDANCE = 2.5
-SECONDS = 10.0
-FRAMES = 300
-SEED = 0
+sys.path.insert(0, str(ROOT / "benches"))
+from compare_pytorch import FRAMES, GUIDANCE, SECONDS, SEED, rel_l2, speech_like, write_wav  # noqa: E402
+
 AGREE_BAR = 1e-3  # rel L2 of the output motion: float32 on two GPUs' reassociation, 1000 steps
-
-
-def speech_like(seconds: float, seed: int = 1) -> np.ndarray:
-    """A gliding tone with a 4 Hz syllable envelope and a little noise, 16 kHz."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(seconds * 16000)) / 16000.0
-    f0 = 140.0 + 40.0 * np.sin(2 * np.pi * 0.3 * t)
-    env = 0.5 + 0.5 * np.sin(2 * np.pi * 4.0 * t) ** 2
-    x = 0.3 * env * np.sin(2 * np.pi * np.cumsum(f0) / 16000.0) + 0.01 * rng.standard_normal(t.size)
-    return x.astype(np.float32)
-
-
-def write_wav(path: Path, x: np.ndarray) -> None:
-    with wave.open(str(path), "wb") as w:
-        w.setnchannels(1)
-        w.setsampwidth(2)
-        w.setframerate(16000)
-        w.writeframes((np.clip(x, -1, 1) * 32767).astype("<i2").tobytes())
 
 
 def run(cmd: list[str]) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0
-
-
-def rel_l2(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-30))
 
 
 def main() -> int:

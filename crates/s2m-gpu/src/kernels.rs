@@ -275,7 +275,8 @@ impl StepParams {
     }
 }
 
-/// `activations.wgsl` parameters.
+/// `activations.wgsl` parameters (feature `testing`).
+#[cfg(feature = "testing")]
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ElementwiseParams {
@@ -285,7 +286,8 @@ pub struct ElementwiseParams {
     pub _pad2: u32,
 }
 
-/// `peak.wgsl` parameters.
+/// `peak.wgsl` parameters (feature `testing`).
+#[cfg(feature = "testing")]
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct PeakParams {
