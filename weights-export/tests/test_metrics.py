@@ -91,3 +91,46 @@ def test_compare_table_rows():
            "unseen": {"calm": {"hands": {"speed": 0.1}}, "excited": {"hands": {"speed": 0.3}}}}
     t = compare_table([("a", res)])
     assert "| a | 1.00 | 0.1000 | 0.2000 | 0.500 | 0.50 | 0.50 | 1.50 | 0.80 | 0.100 / 0.300 / - |" in t
+
+
+def test_low_noise_fidelity_against_copy_and_mean():
+    """`low_noise_fidelity` on a real model file whose denoiser is swapped for two closed forms:
+    returning x_t unchanged (x0 MSE == copy MSE exactly; at t = 1 the hand speed of x_t is the
+    clip's, within the noise sqrt(1 - abar_1) ~ 1e-3 adds) and returning 0, the normalised mean
+    (x0 MSE == mean(x0^2); hand speed 0)."""
+    import torch
+    from torch import nn
+
+    from s2m_export.data.clip import Clip
+    from s2m_export.export import load
+    from s2m_export.evaluate.run import low_noise_fidelity
+    from conftest import ROOT
+
+    model = load(ROOT / "tests" / "fixtures" / "model_tiny.safetensors")
+    n = min(60, model.cfg.motion.max_frames)
+    t = np.arange(n) / 30.0
+    motion = (0.3 * np.sin(2 * np.pi * 1.5 * t)[:, None] * np.linspace(0.5, 1.5, 129)[None]
+              ).astype(np.float32)
+    audio = (0.1 * np.sin(2 * np.pi * 220 * np.arange(n * 16000 // 30) / 16000)).astype(np.float32)
+    clip = Clip("s", "c", audio, motion, "mem")
+
+    class Copy(nn.Module):
+        def forward(self, x, t, e, uncond=False):
+            return x
+
+    class Zero(nn.Module):
+        def forward(self, x, t, e, uncond=False):
+            return torch.zeros_like(x)
+
+    model.denoiser = Copy()
+    f = low_noise_fidelity(model, [clip], seed=0)
+    assert set(f) == {"1", "100", "300"}
+    for v in f.values():
+        assert v["mse"] == v["copy_mse"]
+    assert abs(f["1"]["hand_speed_ratio"] - 1) < 0.05  # bar: 5 % (measured ~1e-2 at t = 1)
+    assert f["1"]["copy_mse"] < f["100"]["copy_mse"] < f["300"]["copy_mse"]
+    model.denoiser = Zero()
+    f = low_noise_fidelity(model, [clip], seed=0)
+    x0 = (torch.from_numpy(motion) - model.motion_mean) / model.motion_std
+    assert f["1"]["mse"] == pytest.approx(float(x0.pow(2).mean()), rel=1e-6)
+    assert f["1"]["hand_speed_ratio"] == 0.0  # the mean pose is constant: speed exactly 0

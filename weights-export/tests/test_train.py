@@ -121,6 +121,26 @@ def test_toy_train_outputs(toy_run, beat2_dir):
     np.testing.assert_allclose(m.motion_std.numpy(), np.maximum(allm.std(0), 0.01), rtol=1e-5)
 
 
+def test_toy_init_starts_from_a_model_files_denoiser(toy_run, beat2_dir, tmp_path):
+    """`--init MODEL`: the run starts from MODEL's (EMA) denoiser weights - with --steps 0 the
+    export is that denoiser bit for bit (max abs 0); a model whose motion normalisation differs
+    from this run's training split is refused by name."""
+    out = tmp_path / "cont"
+    src = toy_run / "model.safetensors"
+    _run(_train_cmd(beat2_dir, out, "--init", str(src), "--steps", "0"), cwd=SRC.parent)
+    got, ref = export.load(out / "model.safetensors"), export.load(src)
+    for k, v in ref.denoiser.state_dict().items():
+        assert torch.equal(got.denoiser.state_dict()[k], v), k
+    _run(_train_cmd(beat2_dir, out, "--init", str(src), "--steps", "2"), cwd=SRC.parent)
+    moved = export.load(out / "model.safetensors").denoiser.state_dict()
+    assert not torch.equal(moved["output_process.poseFinal.weight"],
+                           ref.denoiser.state_dict()["output_process.poseFinal.weight"])
+    other = SRC.parents[1] / "tests" / "fixtures" / "model_tiny.safetensors"
+    r = subprocess.run(_train_cmd(beat2_dir, tmp_path / "x", "--init", str(other)), cwd=SRC.parent,
+                       env=_env(), capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    assert r.returncode != 0 and "motion_mean differs" in r.stderr, r.stderr[-2000:]
+
+
 def test_toy_resume(toy_run, beat2_dir, tmp_path):
     out = tmp_path / "run"
     shutil.copytree(toy_run, out)
@@ -349,7 +369,7 @@ def test_prepare_buckets_normalise_and_mirror():
     assert sorted(p.buckets) == [16, 32]  # no clip holds 64 frames: that bucket is left out
     n16 = len(win.windows(clips, 16, 8))  # 4 + 1
     xs, es = p.buckets[16]
-    assert xs.shape == (2 * n16, 16, 129) and es.shape == (2 * n16, cfg.embed_dim)
+    assert xs.shape == (2 * n16, 16, 129) and es.shape == (2 * n16, 1, cfg.embed_dim)
     assert p.n_windows == 2 * n16 + 2 * len(win.windows(clips, 32, 8))
     # window 1 of clip a starts at frame 8: itself, then its mirror, both normalised (abs 1e-6)
     m = clips[0].motion[8:24]
@@ -357,7 +377,7 @@ def test_prepare_buckets_normalise_and_mirror():
     np.testing.assert_allclose(xs[3].numpy(), (dn.mirror(m) - mean) / std, rtol=0, atol=1e-6)
     # both carry the frozen encoder's embedding of that window's audio
     e = dn.embed(enc, gm, gs, clips[0].audio_span(8, 16))
-    assert torch.equal(es[2], es[3]) and torch.allclose(es[2], e, rtol=0, atol=1e-6)
+    assert torch.equal(es[2], es[3]) and torch.allclose(es[2, 0], e, rtol=0, atol=1e-6)
     assert not torch.allclose(es[0], es[2])
     with pytest.raises(ValueError, match="no training windows"):
         dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="64"), log=lambda *_: None)
@@ -418,3 +438,53 @@ def test_speed_perturbation_retimes_motion_and_audio_together():
     mean, std = win.stats(clips)
     want = (dn.retime(clips[0].motion[0:20], 16) - mean) / std
     np.testing.assert_allclose(xs[plain.n_windows].numpy(), want, rtol=0, atol=1e-5)
+
+
+def test_low_noise_timesteps_fraction(monkeypatch):
+    """`t_low_frac`: that fraction of t is drawn from [0, t_low_max), the rest from [0, T);
+    0 (the default) draws exactly what the uniform sampler draws (same generator stream)."""
+    seen = {}
+    real_q = dn.q_sample
+
+    def q_spy(sched, x0, t, eps):
+        seen["t"] = t
+        return real_q(sched, x0, t, eps)
+
+    monkeypatch.setattr(dn, "q_sample", q_spy)
+    model = _tiny_mdm().eval()
+    sched = diffusion.Schedule.make("")
+    x0 = torch.zeros(4000, 2, 129)
+    e = torch.zeros(4000, 16)
+    dn.losses(model, sched, x0, e, dn.TrainConfig(), torch.Generator().manual_seed(3))
+    uniform = seen["t"]
+    assert torch.equal(uniform, torch.randint(0, 1000, (4000,),
+                                              generator=torch.Generator().manual_seed(3)))
+    dn.losses(model, sched, x0, e, dn.TrainConfig(t_low_frac=0.3, t_low_max=100),
+              torch.Generator().manual_seed(3))
+    low = float((seen["t"] < 100).float().mean())
+    # expected share below 100: 0.3 + 0.7 * 0.1 = 0.37 (4000 draws: std 0.008, bar 4 std)
+    assert abs(low - 0.37) < 0.032, low
+    assert int(seen["t"].min()) >= 0 and int(seen["t"].max()) < 1000
+
+
+def test_gain_embeddings_per_window():
+    """`--gain`: each window carries K = 1 + len(gains) prosody vectors, the first of the audio
+    as recorded, then of the audio at each gain (clipped to [-1, 1]); the motion is stored once."""
+    assert dn.gains_db("") == [0.0] and dn.gains_db("-8, 8,0") == [0.0, -8.0, 8.0]
+    with pytest.raises(ValueError, match="outside"):
+        dn.gains_db("40")
+    rng = np.random.default_rng(2)
+    clips = [Clip("a", "a1", _speechlike(40 * SR // FPS, rng),
+                  rng.standard_normal((40, 129)).astype(np.float32), "mem")]
+    torch.manual_seed(0)
+    enc = ECAPA_TDNN(preset("tiny").prosody_encoder).eval()
+    gm, gs = torch.full((80,), 10.0), torch.full((80,), 3.0)
+    p = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8, gain="-10,10"),
+                   log=lambda *_: None)
+    xs, es = p.buckets[16]
+    assert xs.shape[0] == es.shape[0] == len(win.windows(clips, 16, 8)) and es.shape[1] == 3
+    a = clips[0].audio_span(8, 16)
+    for k, g in enumerate([0.0, -10.0, 10.0]):
+        want = dn.embed(enc, gm, gs, np.clip(a * 10 ** (g / 20), -1, 1))
+        torch.testing.assert_close(es[1, k], want, rtol=0, atol=1e-6)
+    assert not torch.allclose(es[1, 0], es[1, 2])  # the encoder hears the gain

@@ -12,7 +12,11 @@ tests/README.md). Rows:
   any `--wav` file - against the envelope (min..max) of the real clips, and calm vs excited vs
   the null condition (prosody zeroed, the unconditional model alone) for style response;
 - speech-energy vs motion-speed correlation, frame level, against a shuffled-audio control
-  (each motion paired with every other clip's audio).
+  (each motion paired with every other clip's audio);
+- low-noise fidelity: the denoiser's x0 error on real clips noised to t = 1, 100, 300 against
+  the error of returning x_t unchanged, and the hand speed of its x0 relative to the clip's. A
+  denoiser that generalises beats the copy at every t; one that has memorised its few training
+  windows returns a blend of them whatever x_t holds, which is what caps a sample's energy.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import torch
 from .. import audio as audio_io
 from ..data import espeak, windows as win
 from ..data.clip import Clip
-from ..diffusion import Schedule, sample
+from ..diffusion import Schedule, q_sample, sample
 from ..export import S2MModel, load
 from ..mdm import guided
 from ..train.denoiser import embed
@@ -90,6 +94,37 @@ def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfi
 
     x0 = sample(fn, sched, noise, sampler=ec.sampler, eta=ec.eta)
     return (x0 * model.motion_std + model.motion_mean).numpy()
+
+
+FIDELITY_T = (1, 100, 300)
+FIDELITY_FRAMES = 150
+
+
+@torch.no_grad()
+def low_noise_fidelity(model: S2MModel, clips: list[Clip], seed: int) -> dict:
+    """Mean over `clips` (their first FIDELITY_FRAMES frames, conditioned on their own speech)
+    of: x0 MSE (normalised units), the MSE of x_t itself, and hand speed of x0 / real."""
+    dc = model.cfg.diffusion
+    sched = Schedule.make(str(dc.steps), steps=dc.steps, s=dc.cosine_s, max_beta=dc.max_beta)
+    g = torch.Generator().manual_seed(seed)
+    out = {}
+    for t in FIDELITY_T:
+        mse, copy, ratio = [], [], []
+        for c in clips:
+            n = min(c.frames, FIDELITY_FRAMES, model.cfg.motion.max_frames)
+            real = c.motion[:n]
+            x0 = ((torch.from_numpy(real) - model.motion_mean) / model.motion_std).unsqueeze(0)
+            tt = torch.tensor([t])
+            x_t = q_sample(sched, x0, tt, torch.randn(x0.shape, generator=g))
+            e = prosody_of(model, c.audio_span(0, n)).unsqueeze(0)
+            hat = model.denoiser(x_t, tt, e, uncond=False)
+            mse.append(float((hat - x0).pow(2).mean()))
+            copy.append(float((x_t - x0).pow(2).mean()))
+            m = (hat[0] * model.motion_std + model.motion_mean).numpy()
+            ratio.append(M.part_stats(m)["hands"]["speed"] / M.part_stats(real)["hands"]["speed"])
+        out[str(t)] = {"mse": float(np.mean(mse)), "copy_mse": float(np.mean(copy)),
+                       "hand_speed_ratio": float(np.mean(ratio))}
+    return out
 
 
 def render_style(style: str, text: str, voice: str = "en-us+m3") -> np.ndarray:
@@ -198,8 +233,10 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
         "energy_speed_r_real": float(np.nanmean(real_r)),
         "energy_speed_r_real_shuffled": [float(np.nanmean(real_shuf)), float(np.nanstd(real_shuf))],
     }
+    fidelity = {"train": low_noise_fidelity(model, train, ec.seed),
+                "validation": low_noise_fidelity(model, val, ec.seed)}
     result = {"model": model_path, "config": ec.__dict__, "summary": summary, "validation": rows,
-              "unseen": style_rows, "real_envelope": envelope,
+              "unseen": style_rows, "real_envelope": envelope, "fidelity": fidelity,
               "minutes": round((time.time() - t0) / 60, 1)}
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
     (out / "metrics.md").write_text(markdown(result))
@@ -249,6 +286,15 @@ def markdown(res: dict) -> str:
             g = st[p]
             lines.append(f"| {name} | {p} | {g['speed']:.3f} | {g['range']:.3f} | "
                          f"{g['jitter']:.2f} | {g['autocorr5']:.2f} |")
+    if "fidelity" in res:
+        lines += ["", f"Low-noise fidelity (first {FIDELITY_FRAMES} frames of each clip, "
+                  "conditioned on its own speech):", "",
+                  "| clips | t | x0 MSE | MSE of x_t (copy) | hand speed x0 / real |",
+                  "|---|---:|---:|---:|---:|"]
+        for split, per_t in res["fidelity"].items():
+            for t, f in per_t.items():
+                lines.append(f"| {split} | {t} | {f['mse']:.3f} | {f['copy_mse']:.3f} | "
+                             f"{f['hand_speed_ratio']:.2f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -18,6 +18,13 @@ export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of 
   16 kHz, so speech gets faster and higher together with the gestures, as in a video played at
   r times its speed). One prosody vector per window only carries style; this gives the
   denoiser examples where faster, higher speech goes with faster motion.
+- `--gain -10,10` embeds every window's audio also at each gain (dB, clipped to [-1, 1]); each
+  sample draws one of the window's prosody vectors, with the same motion, so the denoiser sees
+  louder and quieter renditions of every training voice.
+- `--t-low-frac 0.3` draws that fraction of the timesteps from [0, t_low_max) instead of
+  [0, T), for more low-noise examples.
+  Both were tried on the demo data and are off in every preset (weights-export/README.md "The
+  demo model", "Tried and not adopted").
 - DDP: `torchrun --nproc-per-node N -m s2m_export train ...`; gloo on CPU, NCCL on CUDA;
   each rank draws its own batches (seed + rank); rank 0 logs, checkpoints and exports.
 """
@@ -81,6 +88,9 @@ class TrainConfig:
     ema: float = 0.999
     mirror: bool = False
     speed: str = ""  # speed perturbation factors, e.g. "0.8,1.25" ("" or "1": none)
+    gain: str = ""  # extra prosody vectors per window from the audio at these gains (dB)
+    t_low_frac: float = 0.0  # fraction of samples whose t is drawn from [0, t_low_max)
+    t_low_max: int = 100
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -118,7 +128,8 @@ def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> Denoi
 @dataclass
 class Prepared:
     """Everything the loop needs, computed once: per bucket the normalised windows
-    [n, L, 129] and their frozen-encoder embeddings [n, E]."""
+    [n, L, 129] and their frozen-encoder embeddings [n, K, E] (K = 1 + the `--gain` count:
+    the audio as recorded, then at each gain)."""
 
     buckets: dict[int, tuple[torch.Tensor, torch.Tensor]]
     motion_mean: np.ndarray
@@ -131,6 +142,18 @@ def embed(encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
           a16: np.ndarray) -> torch.Tensor:
     fb = audio_io.fbank(torch.from_numpy(np.ascontiguousarray(a16, dtype=np.float32)))
     return encoder(((fb - g_mean) / g_std).unsqueeze(0))[0]
+
+
+def gains_db(spec: str) -> list[float]:
+    """Parse `--gain`: 0 dB (the audio as recorded) first, then each gain once."""
+    out = [0.0]
+    for part in filter(None, (x.strip() for x in spec.split(","))):
+        g = float(part)
+        if not -30.0 <= g <= 30.0:
+            raise ValueError(f"--gain {g} dB outside [-30, 30]")
+        if g not in out:
+            out.append(g)
+    return out
 
 
 def speed_factors(spec: str) -> list[float]:
@@ -168,6 +191,7 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
     mean, std = win.stats(train)
     lengths = [int(x) for x in tc.lengths.split(",")]
     factors = speed_factors(tc.speed)
+    gains = gains_db(tc.gain)
     buckets = {}
     total = 0
     t0 = time.time()
@@ -181,7 +205,9 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
                 a = c.audio_span(w.start, src_len)
                 if r != 1.0:
                     m, a = retime(m, length), perturbed_audio(a, r)
-                e = embed(encoder, g_mean, g_std, a)
+                e = torch.stack([embed(encoder, g_mean, g_std,
+                                       a if g == 0 else np.clip(a * 10 ** (g / 20), -1, 1))
+                                 for g in gains])
                 variants = [m, mirror(m)] if tc.mirror else [m]
                 for v in variants:
                     xs.append((v - mean) / std)
@@ -204,7 +230,12 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
            tc: TrainConfig, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     b = x0.shape[0]
     dev = x0.device
-    t = torch.randint(0, sched.num_steps, (b,), generator=gen).to(dev)
+    t = torch.randint(0, sched.num_steps, (b,), generator=gen)
+    if tc.t_low_frac > 0:
+        low = torch.rand(b, generator=gen) < tc.t_low_frac
+        t = torch.where(low, torch.randint(0, min(tc.t_low_max, sched.num_steps), (b,),
+                                           generator=gen), t)
+    t = t.to(dev)
     eps = torch.randn(x0.shape, generator=gen).to(dev)
     x_t = q_sample(sched, x0, t, eps)
     drop = (torch.rand(b, generator=gen) < tc.cond_drop_prob).to(dev)
@@ -229,7 +260,7 @@ def _ddp() -> tuple[int, int, torch.device]:
 
 def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int,
           out_dir: str | Path, resume: str | Path | None = None, log=print,
-          cfg_diffusion=None) -> dict:
+          cfg_diffusion=None, init: dict | None = None) -> dict:
     """Run the loop; returns a dict with the final EMA denoiser state, its config and the
     loss history. Rank 0 writes `out_dir/checkpoint.pt` and `out_dir/loss.png`."""
     rank, world, device = _ddp()
@@ -239,6 +270,8 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     torch.manual_seed(tc.seed)
     dcfg = denoiser_config(tc, prosody_dim, max_frames)
     model = MDM(dcfg).to(device)
+    if init is not None:  # `--init`: another model's (EMA) weights; the config must match
+        model.load_state_dict(init)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
@@ -273,7 +306,11 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
         xs, es = buckets[length]
         bsz = max(1, min(len(xs), per_rank_tokens // length))
         idx = torch.randint(0, len(xs), (bsz,), generator=gen).to(device)
-        x0, e = xs[idx], es[idx]
+        x0 = xs[idx]
+        if es.shape[1] == 1:
+            e = es[idx, 0]
+        else:  # one of each window's prosody vectors (the audio at one of the gains)
+            e = es[idx, torch.randint(0, es.shape[1], (bsz,), generator=gen).to(device)]
         lr = tc.lr * min(1.0, (step + 1) / tc.warmup) if tc.warmup else tc.lr
         for g in opt.param_groups:
             g["lr"] = lr

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ..config import EcapaConfig, preset
@@ -101,6 +102,20 @@ def _encoder(a, cfg_name: str, seed: int):
     return enc, gm, gs, report, enc.cfg
 
 
+def _init_weights(path: str, prepared: dn.Prepared) -> dict:
+    """The denoiser weights of model file `path` (`train --init`), after checking that it
+    normalises motion exactly as this run does (the same training split)."""
+    from ..export import load as load_model
+
+    m = load_model(path)
+    for name, mine in (("motion_mean", prepared.motion_mean), ("motion_std", prepared.motion_std)):
+        theirs = getattr(m, name).numpy()
+        if theirs.shape != mine.shape or not np.array_equal(theirs, mine.astype(theirs.dtype)):
+            raise ValueError(f"--init {path}: its {name} differs from this run's training split "
+                             "(a model trained on other data cannot be continued here)")
+    return m.denoiser.state_dict()
+
+
 def cmd_train(a) -> int:
     tc = dn.TrainConfig(**dn.PRESETS[a.preset]) if a.preset else dn.TrainConfig()
     for f in dataclasses.fields(tc):
@@ -121,8 +136,9 @@ def cmd_train(a) -> int:
     prepared = dn.prepare(train, enc, gm, gs, tc, log=log)
     log(f"{prepared.n_windows} training windows; config {json.dumps(dataclasses.asdict(tc))}")
     out = Path(a.out)
+    init = _init_weights(a.init, prepared) if a.init else None
     result = dn.train(tc, prepared, enc_cfg.embed_dim, max_frames, out,
-                      resume=a.resume, log=log)
+                      resume=a.resume, init=init, log=log)
     if result["rank"] != 0:
         return 0
     cfg = dn.model_config_for(tc, result["denoiser_config"], enc_cfg, max_frames)
@@ -186,6 +202,9 @@ def add_parsers(sub) -> None:
                         "(.safetensors), or `random` (toy runs)")
     t.add_argument("--out", required=True, help="run folder: checkpoint.pt, loss.png, model")
     t.add_argument("--resume", default=None, help="checkpoint.pt to continue from")
+    t.add_argument("--init", default=None, metavar="MODEL",
+                   help="start from this model file's denoiser weights (its EMA weights, with a "
+                        "fresh optimiser and step 0), e.g. to train an exported model further")
     t.add_argument("--licence", default=None)
     t.add_argument("--data-description", default=None)
     t.add_argument("--command-line", default=None, help=argparse_suppress())
