@@ -15,7 +15,8 @@ $PY -m s2m_export evaluate --model "$RUN/model.safetensors" --talkshow "$DATA" \
 mkdir -p "$RESULTS"
 cp "$RUN/eval/metrics.md" "$RUN/eval/metrics.json" "$RUN/eval/metrics.png" "$RUN/loss.png" \
    "$RUN/train_report.json" "$RESULTS/"
+[ ! -f "$RUN/stage1/loss.png" ] || cp "$RUN/stage1/loss.png" "$RESULTS/loss-stage1.png"
 $PY -m s2m_export finalize "$RUN/model.safetensors" --metrics "$RUN/eval/metrics.json" \
-    --command-line "scripts/train-demo.sh (= python -m s2m_export pretrain-encoder --talkshow DATA --espeak 1200 --steps 600 --batch 32 --lr 2e-3 --seed 0 -o encoder.pt; python -m s2m_export train --talkshow DATA --preset cpu-demo --encoder encoder.pt --steps 6000 --out runs/demo; the same with --steps 9000 --resume runs/demo/checkpoint.pt)" \
+    --command-line "scripts/train-demo.sh (= python -m s2m_export pretrain-encoder --talkshow DATA --espeak 1200 --steps 600 --batch 32 --lr 2e-3 --seed 0 -o encoder.pt; python -m s2m_export train --talkshow DATA --preset cpu-demo --encoder encoder.pt --steps 6000 --out runs/demo/stage1; the same with --steps 9000 --resume ...; then python -m s2m_export train --talkshow DATA --preset cpu-demo --encoder stage1.safetensors --init stage1.safetensors --lr 3e-4 --steps 6280 --out runs/demo)" \
     --data-description "TalkSHOW SMPL-X fits (Yi et al., CVPR 2023; test-split clips as published in the ProbTalk and TFG_final demo folders): 8 training clips, 62 s, speakers chemistry, conan, oliver, seth, left-right mirrored copies added; validation clips held back: conan/115563-00_01_35-00_01_45, oliver/214542-00_01_17-00_01_27. Prosody encoder (ours, not SeamlessExpressive's): pretrained on 1200 espeak-ng utterances (8 English voices x 16 variants, random rate/pitch/loudness/pauses) + the training clips' speech, predicting the espeak settings, F0/energy/pause statistics and resemblyzer 0.1.4's GE2E voice embedding (Apache-2.0), then frozen" \
     -o assets/models/s2m-demo.safetensors

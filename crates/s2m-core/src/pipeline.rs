@@ -166,9 +166,9 @@ pub fn check_encoder_length(samples_16k: u64) -> Result<()> {
     Ok(())
 }
 
-/// DDIM step count when none is given: 20, chosen by measurement on the bundled model (README
+/// DDIM step count when none is given: 10, chosen by measurement on the bundled model (README
 /// "Choosing the sampler": the fastest setting whose metrics stay close to DDPM-1000's).
-pub const DEFAULT_DDIM_STEPS: usize = 20;
+pub const DEFAULT_DDIM_STEPS: usize = 10;
 
 /// Most motion samples one [`generate`] call draws (the batch is held in memory at once, twice
 /// for classifier-free guidance); more is an [`Error::InvalidArgument`] before anything is
