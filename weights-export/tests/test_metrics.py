@@ -127,7 +127,7 @@ def test_low_noise_fidelity_against_copy_and_mean():
     assert set(f) == {"1", "100", "300"}
     for v in f.values():
         assert v["mse"] == v["copy_mse"]
-    assert abs(f["1"]["hand_speed_ratio"] - 1) < 0.05  # bar: 5 % (measured ~1e-2 at t = 1)
+    assert abs(f["1"]["hand_speed_ratio"] - 1) < 0.05  # bar: 5 % (measured 2.3e-4 at t = 1)
     assert f["1"]["copy_mse"] < f["100"]["copy_mse"] < f["300"]["copy_mse"]
     model.denoiser = Zero()
     f = low_noise_fidelity(model, [clip], seed=0)

@@ -61,6 +61,16 @@ def _speechlike(n: int, rng: np.random.Generator) -> np.ndarray:
     return (0.3 * env * (buzz + 0.5 * rng.standard_normal(n).clip(-3, 3) / 3)).astype(np.float32)
 
 
+def _one_clip_and_tiny_encoder(frames: int, seed: int):
+    """One random clip of `frames` frames, a seeded tiny encoder and a flat gcmvn."""
+    rng = np.random.default_rng(seed)
+    clips = [Clip("a", "a1", _speechlike(frames * SR // FPS, rng),
+                  rng.standard_normal((frames, 129)).astype(np.float32), "mem")]
+    torch.manual_seed(0)
+    enc = ECAPA_TDNN(preset("tiny").prosody_encoder).eval()
+    return clips, enc, torch.full((80,), 10.0), torch.full((80,), 3.0)
+
+
 @pytest.fixture(scope="module")
 def beat2_dir(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("beat2")
@@ -423,12 +433,7 @@ def test_speed_perturbation_retimes_motion_and_audio_together():
     spec = np.abs(np.fft.rfft(fast))
     assert abs(np.argmax(spec) * SR / len(fast) - 125) < 2
     # prepare: each factor adds its windows, retimed to the bucket length
-    rng = np.random.default_rng(1)
-    clips = [Clip("a", "a1", _speechlike(60 * SR // FPS, rng),
-                  rng.standard_normal((60, 129)).astype(np.float32), "mem")]
-    torch.manual_seed(0)
-    enc = ECAPA_TDNN(preset("tiny").prosody_encoder).eval()
-    gm, gs = torch.full((80,), 10.0), torch.full((80,), 3.0)
+    clips, enc, gm, gs = _one_clip_and_tiny_encoder(60, seed=1)
     plain = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8), log=lambda *_: None)
     fast = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8, speed="1.25"),
                       log=lambda *_: None)
@@ -473,12 +478,7 @@ def test_gain_embeddings_per_window():
     assert dn.gains_db("") == [0.0] and dn.gains_db("-8, 8,0") == [0.0, -8.0, 8.0]
     with pytest.raises(ValueError, match="outside"):
         dn.gains_db("40")
-    rng = np.random.default_rng(2)
-    clips = [Clip("a", "a1", _speechlike(40 * SR // FPS, rng),
-                  rng.standard_normal((40, 129)).astype(np.float32), "mem")]
-    torch.manual_seed(0)
-    enc = ECAPA_TDNN(preset("tiny").prosody_encoder).eval()
-    gm, gs = torch.full((80,), 10.0), torch.full((80,), 3.0)
+    clips, enc, gm, gs = _one_clip_and_tiny_encoder(40, seed=2)
     p = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8, gain="-10,10"),
                    log=lambda *_: None)
     xs, es = p.buckets[16]
