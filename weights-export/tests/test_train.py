@@ -6,6 +6,7 @@ The end-to-end runs use small BEAT2-format files this module writes (3 s of ampl
 noise each), so they need no shared data. Each run is a subprocess with one torch thread.
 """
 
+import dataclasses
 import json
 import os
 import shutil
@@ -488,3 +489,33 @@ def test_gain_embeddings_per_window():
         want = dn.embed(enc, gm, gs, np.clip(a * 10 ** (g / 20), -1, 1))
         torch.testing.assert_close(es[1, k], want, rtol=0, atol=1e-6)
     assert not torch.allclose(es[1, 0], es[1, 2])  # the encoder hears the gain
+
+
+def test_learning_rate_schedules():
+    const = dn.TrainConfig(lr=1e-3, warmup=10, steps=110)
+    cos = dataclasses.replace(const, lr_schedule="cosine", lr_min=1e-4)
+    # warm-up is linear and the same for both: step s (0-based) gets lr (s + 1) / warmup
+    for s in (0, 4, 9):
+        assert dn.learning_rate(const, s) == dn.learning_rate(cos, s) == pytest.approx(1e-3 * (s + 1) / 10)
+    assert [dn.learning_rate(const, s) for s in (10, 60, 109)] == [1e-3] * 3
+    # cosine: lr at the end of warm-up, the midpoint halfway, lr_min at the last step (rel 1e-12)
+    assert dn.learning_rate(cos, 10) == pytest.approx(1e-3, rel=1e-12)
+    assert dn.learning_rate(cos, 60) == pytest.approx(5.5e-4, rel=1e-12)
+    assert dn.learning_rate(cos, 110) == pytest.approx(1e-4, rel=1e-12)
+    lrs = [dn.learning_rate(cos, s) for s in range(10, 111)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:]))  # never rises after warm-up
+    with pytest.raises(ValueError, match="lr-schedule"):
+        dn.learning_rate(dataclasses.replace(const, lr_schedule="linear"), 20)
+
+
+def test_min_clip_frames_leaves_out_short_clips():
+    rng = np.random.default_rng(0)
+    clips = [Clip("a", f"a{n}", np.zeros(n * SR // FPS, np.float32),
+                  rng.standard_normal((n, 129)).astype(np.float32), "mem") for n in (60, 89, 90, 300)]
+    said = []
+    kept = dn.training_clips(clips, dn.TrainConfig(min_clip_frames=90), log=said.append)
+    assert [c.name for c in kept] == ["a90", "a300"]
+    assert len(said) == 2 and "a60" in said[0] and "a89" in said[1]
+    assert dn.training_clips(clips, dn.TrainConfig(), log=said.append) == clips  # default: all
+    with pytest.raises(ValueError, match="leaves no training clip"):
+        dn.training_clips(clips, dn.TrainConfig(min_clip_frames=301), log=said.append)

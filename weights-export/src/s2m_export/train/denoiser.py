@@ -81,6 +81,8 @@ class TrainConfig:
     steps: int = 10000
     lr: float = 1e-4
     warmup: int = 200
+    lr_schedule: str = "constant"  # after warm-up: "constant", or "cosine" down to lr_min
+    lr_min: float = 0.0
     weight_decay: float = 0.0
     grad_clip: float = 1.0
     lambda_vel: float = 0.5
@@ -91,6 +93,7 @@ class TrainConfig:
     gain: str = ""  # extra prosody vectors per window from the audio at these gains (dB)
     t_low_frac: float = 0.0  # fraction of samples whose t is drawn from [0, t_low_max)
     t_low_max: int = 100
+    min_clip_frames: int = 0  # training clips shorter than this are left out
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -222,6 +225,31 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
     return Prepared(buckets, mean, std, total)
 
 
+def learning_rate(tc: TrainConfig, step: int) -> float:
+    """The learning rate of step `step` (0-based): linear warm-up over `tc.warmup` steps, then
+    constant, or a half cosine from `tc.lr` at the end of warm-up to `tc.lr_min` at `tc.steps`."""
+    if step < tc.warmup:
+        return tc.lr * (step + 1) / tc.warmup
+    if tc.lr_schedule == "constant":
+        return tc.lr
+    if tc.lr_schedule != "cosine":
+        raise ValueError(f"unknown --lr-schedule {tc.lr_schedule!r} (constant, cosine)")
+    p = min(1.0, (step - tc.warmup) / max(1, tc.steps - tc.warmup))
+    return tc.lr_min + (tc.lr - tc.lr_min) * 0.5 * (1.0 + np.cos(np.pi * p))
+
+
+def training_clips(train: list[Clip], tc: TrainConfig, log=print) -> list[Clip]:
+    """The training split less the clips shorter than `tc.min_clip_frames`."""
+    kept = [c for c in train if c.frames >= tc.min_clip_frames]
+    for c in train:
+        if c.frames < tc.min_clip_frames:
+            log(f"  left out {c.speaker}/{c.name}: {c.frames} frames < --min-clip-frames "
+                f"{tc.min_clip_frames}")
+    if not kept:
+        raise ValueError(f"--min-clip-frames {tc.min_clip_frames} leaves no training clip")
+    return kept
+
+
 def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2).mean()
 
@@ -311,7 +339,7 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
             e = es[idx, 0]
         else:  # one of each window's prosody vectors (the audio at one of the gains)
             e = es[idx, torch.randint(0, es.shape[1], (bsz,), generator=gen).to(device)]
-        lr = tc.lr * min(1.0, (step + 1) / tc.warmup) if tc.warmup else tc.lr
+        lr = learning_rate(tc, step)
         for g in opt.param_groups:
             g["lr"] = lr
         mse, vel = losses(net, sched, x0, e, tc, gen)

@@ -126,6 +126,7 @@ def cmd_train(a) -> int:
         torch.set_num_threads(a.threads)
     clips = load_sources(a.talkshow, a.beat2)
     train, val = win.split(clips)
+    train = dn.training_clips(train, tc, log=log)
     log(f"train: {[c.speaker + '/' + c.name for c in train]}")
     log(f"validation: {[c.speaker + '/' + c.name for c in val]}")
     enc, gm, gs, enc_report, enc_cfg = _encoder(a, tc.model_preset, tc.seed)
