@@ -9,6 +9,9 @@ export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of 
 - loss = mean((x0_hat - x0)^2) + lambda_vel * mean((dx0_hat - dx0)^2), dx[n] = x[n+1] - x[n].
 - condition dropout: the prosody vector is zeroed per sample with `cfg.diffusion.cond_drop_prob`
   (0.1), so the model also learns the null condition CFG needs.
+- AdamW with a linear warm-up, then a constant learning rate or (`--lr-schedule cosine`) a half
+  cosine down to `--lr-min` at the last step (`learning_rate`); `--min-clip-frames` leaves short
+  training clips out (`training_clips`; the demo drops conan's two 2 s near-still fragments).
 - Windows come in length buckets; every batch is one bucket (no padding, no mask), with
   `tokens // length` windows, so the model sees every length it will be asked to generate.
 - `--mirror` adds left/right-mirrored copies of every training window (axis-angle (x, y, z)
@@ -235,7 +238,7 @@ def learning_rate(tc: TrainConfig, step: int) -> float:
     if tc.lr_schedule != "cosine":
         raise ValueError(f"unknown --lr-schedule {tc.lr_schedule!r} (constant, cosine)")
     p = min(1.0, (step - tc.warmup) / max(1, tc.steps - tc.warmup))
-    return tc.lr_min + (tc.lr - tc.lr_min) * 0.5 * (1.0 + np.cos(np.pi * p))
+    return float(tc.lr_min + (tc.lr - tc.lr_min) * 0.5 * (1.0 + np.cos(np.pi * p)))
 
 
 def training_clips(train: list[Clip], tc: TrainConfig, log=print) -> list[Clip]:
