@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train the bundled demo model from the real TalkSHOW clips in ../shared/data (README
-# "Training"): prosody encoder pretraining (espeak-ng + the clips' speech, resemblyzer teacher,
-# ~6 min), then the denoiser with the `cpu-demo` preset in two stages: 9000 steps at lr 1e-3
+# "Training"): prosody encoder pretraining (espeak-ng + the clips' speech, resemblyzer teacher;
+# 9 min 21 s on the 2-core EPYC VM, corpus synthesis included), then the denoiser with the `cpu-demo` preset in two stages: 9000 steps at lr 1e-3
 # (~45 min on 2 idle cores of the Xeon), then 6280 more at lr 3e-4 from the first stage's
 # exported EMA weights (`--init`, a fresh optimiser). Then scripts/evaluate-demo.sh evaluates it
 # and installs it as assets/models/s2m-demo.safetensors.

@@ -505,7 +505,7 @@ def test_learning_rate_schedules():
     lrs = [dn.learning_rate(cos, s) for s in range(10, 111)]
     assert all(a >= b for a, b in zip(lrs, lrs[1:]))  # never rises after warm-up
     with pytest.raises(ValueError, match="lr-schedule"):
-        dn.learning_rate(dataclasses.replace(const, lr_schedule="linear"), 20)
+        dn.learning_rate(dataclasses.replace(const, lr_schedule="linear"), 0)  # a typo fails at once
 
 
 def test_min_clip_frames_leaves_out_short_clips():

@@ -11,7 +11,8 @@ export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of 
   (0.1), so the model also learns the null condition CFG needs.
 - AdamW with a linear warm-up, then a constant learning rate or (`--lr-schedule cosine`) a half
   cosine down to `--lr-min` at the last step (`learning_rate`); `--min-clip-frames` leaves short
-  training clips out (`training_clips`; the demo drops conan's two 2 s near-still fragments).
+  training clips out (`training_clips`). Both were tried for the demo and are off in every
+  preset (weights-export/README.md "Tried and not adopted").
 - Windows come in length buckets; every batch is one bucket (no padding, no mask), with
   `tokens // length` windows, so the model sees every length it will be asked to generate.
 - `--mirror` adds left/right-mirrored copies of every training window (axis-angle (x, y, z)
@@ -231,21 +232,23 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
 def learning_rate(tc: TrainConfig, step: int) -> float:
     """The learning rate of step `step` (0-based): linear warm-up over `tc.warmup` steps, then
     constant, or a half cosine from `tc.lr` at the end of warm-up to `tc.lr_min` at `tc.steps`."""
+    if tc.lr_schedule not in ("constant", "cosine"):  # checked at step 0, not after warm-up
+        raise ValueError(f"unknown --lr-schedule {tc.lr_schedule!r} (constant, cosine)")
     if step < tc.warmup:
         return tc.lr * (step + 1) / tc.warmup
     if tc.lr_schedule == "constant":
         return tc.lr
-    if tc.lr_schedule != "cosine":
-        raise ValueError(f"unknown --lr-schedule {tc.lr_schedule!r} (constant, cosine)")
     p = min(1.0, (step - tc.warmup) / max(1, tc.steps - tc.warmup))
     return float(tc.lr_min + (tc.lr - tc.lr_min) * 0.5 * (1.0 + np.cos(np.pi * p)))
 
 
 def training_clips(train: list[Clip], tc: TrainConfig, log=print) -> list[Clip]:
     """The training split less the clips shorter than `tc.min_clip_frames`."""
-    kept = [c for c in train if c.frames >= tc.min_clip_frames]
+    kept = []
     for c in train:
-        if c.frames < tc.min_clip_frames:
+        if c.frames >= tc.min_clip_frames:
+            kept.append(c)
+        else:
             log(f"  left out {c.speaker}/{c.name}: {c.frames} frames < --min-clip-frames "
                 f"{tc.min_clip_frames}")
     if not kept:
