@@ -329,6 +329,33 @@ def test_losses_semantics(monkeypatch, drop):
         torch.testing.assert_close(x0_hat[~u], cond[~u], rtol=0, atol=1e-6)
 
 
+def test_attn_dropout_sets_only_the_attention_weights_dropout():
+    """`--attn-dropout 0` (the demo's): the attention is deterministic in train mode while
+    the other dropouts (p = 0.5 here) still draw; p < 0 leaves the model's dropout."""
+    m = _tiny_mdm(dropout=0.5)
+    dn.set_attn_dropout(m, -1.0)
+    assert all(layer.self_attn.dropout == 0.5 for layer in m.seqTransEncoder.layers)
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(11, 2, m.cfg.latent_dim, generator=g)  # [N+1, B, d], sequence-first
+    attn = m.seqTransEncoder.layers[0].self_attn
+    m.train()
+    with torch.no_grad():
+        a, b = attn(x, x, x, need_weights=False)[0], attn(x, x, x, need_weights=False)[0]
+    assert not torch.equal(a, b)  # p = 0.5 on the attention weights: draws differ
+    dn.set_attn_dropout(m, 0.0)
+    for layer in m.seqTransEncoder.layers:
+        assert layer.self_attn.dropout == 0.0
+        assert layer.dropout.p == layer.dropout1.p == layer.dropout2.p == 0.5
+    assert m.pe_dropout.p == 0.5
+    with torch.no_grad():
+        a, b = attn(x, x, x, need_weights=False)[0], attn(x, x, x, need_weights=False)[0]
+    assert torch.equal(a, b)  # p = 0: the same output every call (exact)
+    m.eval()
+    with torch.no_grad():
+        c = attn(x, x, x, need_weights=False)[0]
+    torch.testing.assert_close(a, c, rtol=0, atol=1e-6)  # = eval mode (abs 1e-6)
+
+
 def test_mdm_dropout_after_positional_encoding():
     m = _tiny_mdm(dropout=0.5)
     assert isinstance(m.pe_dropout, nn.Dropout) and m.pe_dropout.p == 0.5

@@ -79,6 +79,7 @@ class TrainConfig:
     ff_size: int = 0
     num_heads: int = 0
     dropout: float = -1.0  # < 0: the preset's (paper 0.1)
+    attn_dropout: float = -1.0  # dropout on the attention weights; < 0: the same as dropout
     lengths: str = "45,90,150,240,300"  # window lengths (frames) of the buckets
     stride: int = 5  # window stride (frames)
     tokens: int = 5760  # frames per batch (batch = tokens // length); paper: 64 x 300
@@ -256,6 +257,17 @@ def training_clips(train: list[Clip], tc: TrainConfig, log=print) -> list[Clip]:
     return kept
 
 
+def set_attn_dropout(model: MDM, p: float) -> None:
+    """`--attn-dropout`: the attention weights' dropout on its own (p < 0: leave it at the
+    model's dropout). A training setting only: eval mode has no dropout, and the weights and
+    their keys are the same. On CPU a non-zero p costs a [batch x heads, L, L] mask per layer
+    and PyTorch's unfused attention (cpu-demo: 0.39 s a step, 0.26 s with p = 0)."""
+    if p < 0:
+        return
+    for layer in model.seqTransEncoder.layers:
+        layer.self_attn.dropout = p
+
+
 def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2).mean()
 
@@ -304,6 +316,7 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     torch.manual_seed(tc.seed)
     dcfg = denoiser_config(tc, prosody_dim, max_frames)
     model = MDM(dcfg).to(device)
+    set_attn_dropout(model, tc.attn_dropout)
     if init is not None:  # `--init`: another model's (EMA) weights; the config must match
         model.load_state_dict(init)
     ema = copy.deepcopy(model).eval()
