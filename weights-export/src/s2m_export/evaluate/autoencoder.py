@@ -62,7 +62,7 @@ def train_ae(train_windows: np.ndarray, steps: int = 600, seed: int = 0, log=pri
         loss.backward()
         opt.step()
         if (step + 1) % 200 == 0:
-            log(f"  motion autoencoder: step {step + 1}/{steps} reconstruction MSE {float(loss):.4f}")
+            log(f"  motion autoencoder: step {step + 1}/{steps} reconstruction MSE {float(loss.detach()):.4f}")
     ae.eval()
     return ae
 
