@@ -30,12 +30,12 @@ fn main() -> ExitCode {
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let (mut audio, mut model, mut steps, mut window, mut device) = (None, None, 20usize, None, Device::Auto);
+    let (mut audio, mut model, mut steps, mut window, mut device) = (None, None, None, None, Device::Auto);
     while let Some(a) = args.next() {
         let mut value = || args.next().ok_or_else(|| format!("{a} needs a value"));
         match a.as_str() {
             "--model" => model = Some(value()?),
-            "--steps" => steps = value()?.parse()?,
+            "--steps" => steps = Some(value()?.parse()?),
             "--window" => window = Some(value()?.parse()?),
             "--device" => {
                 device = match value()?.as_str() {
@@ -56,7 +56,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let names = model.config.motion.joint_names.clone();
     let opts = GenerateOptions {
         sampler: SamplerKind::Ddim { eta: 0.0 },
-        steps: Some(steps),
+        steps, // None: the library's default (DEFAULT_DDIM_STEPS)
         window: WindowOptions {
             window,
             overlap: window.map_or(30, |w: usize| (w / 4).max(2)),

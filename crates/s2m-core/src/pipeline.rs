@@ -166,9 +166,10 @@ pub fn check_encoder_length(samples_16k: u64) -> Result<()> {
     Ok(())
 }
 
-/// DDIM step count when none is given: 10, chosen by measurement on the bundled model (README
-/// "Choosing the sampler": the fastest setting whose metrics stay close to DDPM-1000's).
-pub const DEFAULT_DDIM_STEPS: usize = 10;
+/// DDIM step count when none is given: 50, chosen by measurement on the bundled model (README
+/// "Choosing the sampler": the fewest steps whose jitter stays within 2× the real motion's;
+/// DDIM-10 and -20 shake at 2.4×).
+pub const DEFAULT_DDIM_STEPS: usize = 50;
 
 /// Most motion samples one [`generate`] call draws (the batch is held in memory at once, twice
 /// for classifier-free guidance); more is an [`Error::InvalidArgument`] before anything is
@@ -188,7 +189,7 @@ pub enum AudioInput<'a> {
 
 /// Options of one generation call. `Default` gives DDIM (η = 0) with [`DEFAULT_DDIM_STEPS`]
 /// steps, the model's guidance, seed 0, one sample, default windows. The paper's sampler is
-/// `sampler: SamplerKind::Ddpm, steps: None` (all T steps, 50× slower).
+/// `sampler: SamplerKind::Ddpm, steps: None` (all T steps, 20× the denoiser passes).
 #[derive(Clone, Debug)]
 pub struct GenerateOptions {
     /// DDPM (fixed small variance) or DDIM with η.
