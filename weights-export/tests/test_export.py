@@ -33,6 +33,49 @@ def test_export_load_roundtrip(tmp_path):
     assert sum(k.startswith("prosody_encoder.") for k in a) == 138
 
 
+def test_half_stores_the_networks_in_float16_and_the_statistics_in_float32(tmp_path):
+    cfg = make_random_config("tiny", 3, "2026-01-01", "test")
+    m = random_model(cfg, 3)
+    p = tmp_path / "m16.safetensors"
+    save(m, p, half=True)
+    full = m.tensors()
+    with safe_open(str(p), framework="pt") as f:
+        raw = {k: f.get_tensor(k) for k in f.keys()}
+    assert raw.keys() == full.keys()
+    stats = {"gcmvn_mean", "gcmvn_std", "motion_mean", "motion_std"}
+    for k, v in raw.items():
+        counter = k.endswith("num_batches_tracked")
+        want = torch.float32 if k in stats or counter else torch.float16
+        assert v.dtype == want, f"{k}: {v.dtype}, expected {want}"
+    back = load(p).tensors()
+    for k in full:  # exact: the f16 rounding of each weight, nothing else
+        ref = full[k] if k in stats or k.endswith("num_batches_tracked") else full[k].half().float()
+        assert torch.equal(back[k], ref), k
+    assert sum(v.dtype == torch.float16 for v in raw.values()) > 100
+    save(m, tmp_path / "m32.safetensors")
+    assert p.stat().st_size < 0.6 * (tmp_path / "m32.safetensors").stat().st_size
+
+
+def test_finalize_half_writes_float16_networks_with_the_metrics(tmp_path):
+    cfg = make_random_config("tiny", 3, "2026-01-01", "test")
+    save(random_model(cfg, 3), tmp_path / "m.safetensors")
+    part = {"speed": 0.5, "autocorr5": 0.9}
+    res = {"summary": {"FGD": 1.0, "Var": 0.01, "MaxV": 0.4, "MaxV_real": 0.5,
+                       "beat_align": 0.7, "beat_align_real": 0.8},
+           "validation": {"clip": {"generated": {"body": part, "hands": part},
+                                   "real": {"body": part, "hands": part}}},
+           "config": {"sampler": "ddim", "steps": 50, "guidance": 2.5}}
+    (tmp_path / "metrics.json").write_text(json.dumps(res))
+    out = tmp_path / "final.safetensors"
+    rc = cli.main(["finalize", str(tmp_path / "m.safetensors"), "--metrics",
+                   str(tmp_path / "metrics.json"), "--half", "-o", str(out)])
+    assert rc == 0
+    with safe_open(str(out), framework="pt") as f:
+        assert f.get_tensor("denoiser.output_process.poseFinal.weight").dtype == torch.float16
+        assert f.get_tensor("motion_std").dtype == torch.float32
+    assert load(out).cfg.provenance.metrics.startswith("validation clips, ddim-50, CFG 2.5: FGD 1.00")
+
+
 def test_cli_export_matches_fixture_model(tmp_path):
     p = tmp_path / "tiny.safetensors"
     rc = cli.main(["export", "--random", "--preset", "tiny", "--seed", "0", "--date", FIXTURE_DATE,

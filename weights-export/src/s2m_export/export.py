@@ -43,7 +43,10 @@ class S2MModel:
         self.denoiser.train(mode)
         return self
 
-    def tensors(self) -> dict[str, Tensor]:
+    def tensors(self, half: bool = False) -> dict[str, Tensor]:
+        """Every tensor of the model file, float32; with `half`, the two networks' tensors
+        (`prosody_encoder.*`, `denoiser.*`) in float16 and the normalisation statistics and
+        integer counters still float32 (the loaders widen float16 to float32)."""
         out: dict[str, Tensor] = {}
         for k, v in self.prosody_encoder.state_dict().items():
             out[ENCODER_PREFIX + k] = v
@@ -53,7 +56,13 @@ class S2MModel:
         out["gcmvn_std"] = self.gcmvn_std
         out["motion_mean"] = self.motion_mean
         out["motion_std"] = self.motion_std
-        return {k: v.detach().to(torch.float32).contiguous() for k, v in out.items()}
+        net = (ENCODER_PREFIX, DENOISER_PREFIX)
+
+        def dtype(k: str, v: Tensor) -> torch.dtype:  # counters (num_batches_tracked) stay f32
+            return torch.float16 if half and k.startswith(net) and v.is_floating_point() \
+                else torch.float32
+
+        return {k: v.detach().to(dtype(k, v)).contiguous() for k, v in out.items()}
 
 
 def randomize_(module: nn.Module, gen: torch.Generator) -> None:
@@ -106,9 +115,10 @@ def metadata(cfg: ModelConfig) -> dict[str, str]:
     }
 
 
-def save(model: S2MModel, path: str | Path) -> None:
+def save(model: S2MModel, path: str | Path, half: bool = False) -> None:
+    """Write the model file (`half`: the networks' weights in float16, see `tensors`)."""
     model.cfg.validate()
-    save_file(model.tensors(), str(path), metadata=metadata(model.cfg))
+    save_file(model.tensors(half), str(path), metadata=metadata(model.cfg))
 
 
 def save_tensors(tensors: dict[str, Tensor], cfg: ModelConfig, path: str | Path) -> None:

@@ -261,7 +261,7 @@ def cmd_finalize(a) -> int:
     out = Path(a.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")
-    save(model, tmp)
+    save(model, tmp, half=a.half)
     os.replace(tmp, out)
     print(f"wrote {out}\nmetrics: {p.metrics}")
     return 0
@@ -273,5 +273,7 @@ def add_finalize_parser(sub) -> None:
     f.add_argument("--metrics", required=True, help="metrics.json from evaluate")
     f.add_argument("--command-line", default=None, help="the training command to record")
     f.add_argument("--data-description", default=None)
+    f.add_argument("--half", action="store_true",
+                   help="store the networks' weights in float16 (the statistics stay float32)")
     f.add_argument("-o", "--output", required=True)
     f.set_defaults(fn=cmd_finalize)
