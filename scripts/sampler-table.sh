@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The sampler table of README "Choosing the sampler": the demo model evaluated (the training
 # issue's metrics, weights-export/README.md "Evaluation") with DDIM at 10, 20, 50 and 100 steps
-# against DDPM over all 1000 steps (scripts/evaluate-demo.sh's run). About 6 minutes on 2 cores
-# after evaluate-demo.sh. Writes weights-export/results/sampler/sampler.md.
+# against DDPM over all 1000 steps (scripts/evaluate-demo.sh's run), on the float16 file that
+# ships. About 6 minutes on 2 cores after evaluate-demo.sh. Writes
+# weights-export/results/sampler/sampler.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${S2M_DATA:-../shared/data/talkshow-clips}
@@ -12,7 +13,7 @@ PY=.venv/bin/python
 runs=("DDPM-1000=$RUN/eval")
 for k in 10 20 50 100; do
   d="$RUN/eval-ddim$k"
-  [ -f "$d/metrics.json" ] || $PY -m s2m_export evaluate --model "$RUN/model.safetensors" --talkshow "$DATA" \
+  [ -f "$d/metrics.json" ] || $PY -m s2m_export evaluate --model "$RUN/model-f16.safetensors" --talkshow "$DATA" \
       --wav assets/hello.wav --samples 4 --sampler ddim --steps "$k" --threads "${THREADS:-0}" --out "$d"
   runs+=("DDIM-$k=$d")
 done

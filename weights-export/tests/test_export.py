@@ -74,6 +74,10 @@ def test_finalize_half_writes_float16_networks_with_the_metrics(tmp_path):
         assert f.get_tensor("denoiser.output_process.poseFinal.weight").dtype == torch.float16
         assert f.get_tensor("motion_std").dtype == torch.float32
     assert load(out).cfg.provenance.metrics.startswith("validation clips, ddim-50, CFG 2.5: FGD 1.00")
+    # Without --metrics the summary stays; halving a float16 file again changes nothing.
+    again = tmp_path / "again.safetensors"
+    assert cli.main(["finalize", str(out), "--half", "-o", str(again)]) == 0
+    assert again.read_bytes() == out.read_bytes()
 
 
 def test_cli_export_matches_fixture_model(tmp_path):

@@ -247,13 +247,14 @@ def metrics_summary(res: dict) -> str:
 
 
 def cmd_finalize(a) -> int:
-    """Copy a trained model with its evaluation summary and final provenance into place."""
+    """Copy a trained model with its evaluation summary and final provenance into place
+    (without `--metrics`, the file's metrics summary stays as it is)."""
     from ..export import load
 
     model = load(a.model)
-    res = json.loads(Path(a.metrics).read_text())
     p = model.cfg.provenance
-    p.metrics = metrics_summary(res)
+    if a.metrics:
+        p.metrics = metrics_summary(json.loads(Path(a.metrics).read_text()))
     if a.command_line:
         p.command = a.command_line
     if a.data_description:
@@ -270,7 +271,8 @@ def cmd_finalize(a) -> int:
 def add_finalize_parser(sub) -> None:
     f = sub.add_parser("finalize", help="stamp a trained model with its metrics and provenance")
     f.add_argument("model")
-    f.add_argument("--metrics", required=True, help="metrics.json from evaluate")
+    f.add_argument("--metrics", default=None,
+                   help="metrics.json from evaluate (default: keep the file's metrics summary)")
     f.add_argument("--command-line", default=None, help="the training command to record")
     f.add_argument("--data-description", default=None)
     f.add_argument("--half", action="store_true",
