@@ -44,12 +44,11 @@ def test_half_stores_the_networks_in_float16_and_the_statistics_in_float32(tmp_p
     assert raw.keys() == full.keys()
     stats = {"gcmvn_mean", "gcmvn_std", "motion_mean", "motion_std"}
     for k, v in raw.items():
-        counter = k.endswith("num_batches_tracked")
-        want = torch.float32 if k in stats or counter else torch.float16
+        want = torch.float32 if k in stats else torch.float16
         assert v.dtype == want, f"{k}: {v.dtype}, expected {want}"
     back = load(p).tensors()
     for k in full:  # exact: the f16 rounding of each weight, nothing else
-        ref = full[k] if k in stats or k.endswith("num_batches_tracked") else full[k].half().float()
+        ref = full[k] if k in stats else full[k].half().float()
         assert torch.equal(back[k], ref), k
     assert sum(v.dtype == torch.float16 for v in raw.values()) > 100
     save(m, tmp_path / "m32.safetensors")

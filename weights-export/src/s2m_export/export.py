@@ -45,8 +45,8 @@ class S2MModel:
 
     def tensors(self, half: bool = False) -> dict[str, Tensor]:
         """Every tensor of the model file, float32; with `half`, the two networks' tensors
-        (`prosody_encoder.*`, `denoiser.*`) in float16 and the normalisation statistics and
-        integer counters still float32 (the loaders widen float16 to float32)."""
+        (`prosody_encoder.*`, `denoiser.*`) in float16 and the normalisation statistics still
+        float32 (the loaders widen float16 to float32)."""
         out: dict[str, Tensor] = {}
         for k, v in self.prosody_encoder.state_dict().items():
             out[ENCODER_PREFIX + k] = v
@@ -57,12 +57,8 @@ class S2MModel:
         out["motion_mean"] = self.motion_mean
         out["motion_std"] = self.motion_std
         net = (ENCODER_PREFIX, DENOISER_PREFIX)
-
-        def dtype(k: str, v: Tensor) -> torch.dtype:  # counters (num_batches_tracked) stay f32
-            return torch.float16 if half and k.startswith(net) and v.is_floating_point() \
-                else torch.float32
-
-        return {k: v.detach().to(dtype(k, v)).contiguous() for k, v in out.items()}
+        return {k: v.detach().to(torch.float16 if half and k.startswith(net) else torch.float32)
+                .contiguous() for k, v in out.items()}
 
 
 def randomize_(module: nn.Module, gen: torch.Generator) -> None:
