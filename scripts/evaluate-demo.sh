@@ -14,7 +14,8 @@ PY=.venv/bin/python
 HALF="$RUN/model-f16.safetensors"
 $PY -m s2m_export finalize "$RUN/model.safetensors" --half -o "$HALF"
 $PY -m s2m_export evaluate --model "$HALF" --talkshow "$DATA" \
-    --wav assets/hello.wav --samples 4 --sampler ddpm --steps 1000 --threads "${THREADS:-0}" --out "$RUN/eval"
+    --wav assets/hello.wav --samples 4 --sampler ddpm --steps 1000 --min-clip-frames 90 \
+    --threads "${THREADS:-0}" --out "$RUN/eval"
 mkdir -p "$RESULTS"
 cp "$RUN/eval/metrics.md" "$RUN/eval/metrics.json" "$RUN/eval/metrics.png" "$RUN/loss.png" \
    "$RUN/train_report.json" "$RESULTS/"

@@ -14,7 +14,8 @@ runs=("DDPM-1000=$RUN/eval")
 for k in 10 20 50 100; do
   d="$RUN/eval-ddim$k"
   [ -f "$d/metrics.json" ] || $PY -m s2m_export evaluate --model "$RUN/model-f16.safetensors" --talkshow "$DATA" \
-      --wav assets/hello.wav --samples 4 --sampler ddim --steps "$k" --threads "${THREADS:-0}" --out "$d"
+      --wav assets/hello.wav --samples 4 --sampler ddim --steps "$k" --min-clip-frames 90 \
+      --threads "${THREADS:-0}" --out "$d"
   runs+=("DDIM-$k=$d")
 done
 mkdir -p weights-export/results/sampler

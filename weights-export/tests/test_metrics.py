@@ -124,7 +124,7 @@ def test_low_noise_fidelity_against_copy_and_mean():
 
     model.denoiser = Copy()
     f = low_noise_fidelity(model, [clip], seed=0)
-    assert set(f) == {"1", "100", "300"}
+    assert set(f) == {"1", "100", "300", "900"}
     for v in f.values():
         assert v["mse"] == v["copy_mse"]
     assert abs(f["1"]["hand_speed_ratio"] - 1) < 0.05  # bar: 5 % (measured 2.3e-4 at t = 1)

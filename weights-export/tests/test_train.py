@@ -546,3 +546,43 @@ def test_min_clip_frames_leaves_out_short_clips():
     assert dn.training_clips(clips, dn.TrainConfig(), log=said.append) == clips  # default: all
     with pytest.raises(ValueError, match="leaves no training clip"):
         dn.training_clips(clips, dn.TrainConfig(min_clip_frames=301), log=said.append)
+
+
+def test_augment_scale_offset_splice():
+    """`augment`: the identity when off; scale keeps each window's mean and multiplies its
+    deviation by one factor in [e^-a, e^a]; a splice takes the second part from the next
+    window, continuous at the cut (the gap faded out over SPLICE_FADE frames) and exactly
+    that window's motion plus a constant after the fade; offset adds c + d * ramp."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(6, 60, 129, generator=g).cumsum(1) * 0.1  # smooth-ish walks
+    tc = dn.TrainConfig()
+    assert torch.equal(dn.augment(x, tc, torch.Generator().manual_seed(1)), x)
+
+    tc = dn.TrainConfig(aug_scale=0.3)
+    y = dn.augment(x, tc, torch.Generator().manual_seed(1))
+    mu = x.mean(1, keepdim=True)
+    torch.testing.assert_close(y.mean(1, keepdim=True), mu, atol=1e-5, rtol=0)
+    s = ((y - mu) / (x - mu)).flatten(1)
+    assert (s.std(1) < 1e-3).all(), "one scale per window"  # max abs spread of the ratio
+    assert (s.mean(1) >= np.exp(-0.3) - 1e-4).all() and (s.mean(1) <= np.exp(0.3) + 1e-4).all()
+
+    tc = dn.TrainConfig(aug_splice=1.0)
+    y = dn.augment(x, tc, torch.Generator().manual_seed(1))
+    other = torch.roll(x, 1, dims=0)
+    for i in range(6):
+        changed = (y[i] != x[i]).any(1).nonzero()
+        assert len(changed), f"window {i} not spliced with probability 1"
+        c = int(changed[0])
+        assert 15 <= c < 45, f"cut {c} outside the middle half"
+        # continuous: the first spliced frame repeats the last original one (max abs 1e-6)
+        assert (y[i, c] - x[i, c - 1]).abs().max() < 1e-6
+        tail = y[i, c + dn.SPLICE_FADE:] - other[i, c + dn.SPLICE_FADE:]
+        assert (tail - tail[0]).abs().max() < 1e-6, "after the fade: the other window + 0"
+
+    tc = dn.TrainConfig(aug_offset=0.5)
+    y = dn.augment(x, tc, torch.Generator().manual_seed(1))
+    dlt = y - x  # c + d * ramp: linear in the frame index for every value
+    torch.testing.assert_close(torch.diff(dlt, n=2, dim=1), torch.zeros(6, 58, 129),
+                               atol=1e-5, rtol=0)
+    assert 0.3 < float(dlt[:, 30].std()) < 0.7, "offset std near 0.5"
+

@@ -13,10 +13,11 @@ tests/README.md). Rows:
   the null condition (prosody zeroed, the unconditional model alone) for style response;
 - speech-energy vs motion-speed correlation, frame level, against a shuffled-audio control
   (each motion paired with every other clip's audio);
-- low-noise fidelity: the denoiser's x0 error on real clips noised to t = 1, 100, 300 against
+- low-noise fidelity: the denoiser's x0 error on real clips noised to t = 1, 100, 300, 900 against
   the error of returning x_t unchanged, and the hand speed of its x0 relative to the clip's. A
   denoiser that generalises beats the copy at every t; one that has memorised its few training
-  windows returns a blend of them whatever x_t holds, which is what caps a sample's energy.
+  windows recalls them from x_t even at t = 900 (train rows far below the copy) and returns a
+  blend of them for clips it never saw, whatever x_t holds, which is what caps a sample's energy.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from ..data.clip import Clip
 from ..diffusion import Schedule, q_sample, sample
 from ..export import S2MModel, load
 from ..mdm import guided
-from ..train.denoiser import embed
+from ..train.denoiser import TrainConfig, embed, training_clips
 from . import autoencoder as aem
 from . import metrics as M
 
@@ -62,6 +63,7 @@ class EvalConfig:
     samples: int = 8
     seed: int = 0
     ae_steps: int = 600
+    min_clip_frames: int = 0  # the training run's --min-clip-frames (fidelity's train rows)
 
 
 def prosody_of(model: S2MModel, a16: np.ndarray) -> torch.Tensor:
@@ -96,7 +98,7 @@ def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfi
     return (x0 * model.motion_std + model.motion_mean).numpy()
 
 
-FIDELITY_T = (1, 100, 300)
+FIDELITY_T = (1, 100, 300, 900)
 FIDELITY_FRAMES = 150
 
 
@@ -233,7 +235,10 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
         "energy_speed_r_real": float(np.nanmean(real_r)),
         "energy_speed_r_real_shuffled": [float(np.nanmean(real_shuf)), float(np.nanstd(real_shuf))],
     }
-    fidelity = {"train": low_noise_fidelity(model, train, ec.seed),
+    # The train rows: the clips the denoiser trained on (train --min-clip-frames left the
+    # shorter ones out of its windows; the encoder and the autoencoder still see them).
+    seen = training_clips(train, TrainConfig(min_clip_frames=ec.min_clip_frames), log=log)
+    fidelity = {"train": low_noise_fidelity(model, seen, ec.seed),
                 "validation": low_noise_fidelity(model, val, ec.seed)}
     result = {"model": model_path, "config": ec.__dict__, "summary": summary, "validation": rows,
               "unseen": style_rows, "real_envelope": envelope, "fidelity": fidelity,
@@ -347,6 +352,9 @@ def add_parser(sub) -> None:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--ae-steps", type=int, default=600)
     e.add_argument("--threads", type=int, default=0)
+    e.add_argument("--min-clip-frames", type=int, default=0,
+                   help="the training run's --min-clip-frames: the low-noise fidelity's train "
+                        "rows leave out the clips it left out")
     e.set_defaults(fn=_cmd)
 
 
@@ -356,7 +364,8 @@ def _cmd(a) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     ec = EvalConfig(sampler=a.sampler, steps=a.steps, eta=a.eta, guidance=a.guidance,
-                    samples=a.samples, seed=a.seed, ae_steps=a.ae_steps)
+                    samples=a.samples, seed=a.seed, ae_steps=a.ae_steps,
+                    min_clip_frames=a.min_clip_frames)
     clips = load_sources(a.talkshow, a.beat2)
     import sys
 

@@ -29,6 +29,10 @@ export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of 
   [0, T), for more low-noise examples.
   Both were tried on the demo data and are off in every preset (weights-export/README.md "The
   demo model", "Tried and not adopted").
+- `--aug-scale`, `--aug-offset`, `--aug-splice`: on-the-fly augmentation of every batch
+  (`augment`: amplitude, posture offset and drift, splices of two windows), so there is no
+  finite set of windows to memorise. Tried on the demo model, off in every preset (the same
+  README section).
 - DDP: `torchrun --nproc-per-node N -m s2m_export train ...`; gloo on CPU, NCCL on CUDA;
   each rank draws its own batches (seed + rank); rank 0 logs, checkpoints and exports.
 """
@@ -99,6 +103,9 @@ class TrainConfig:
     t_low_frac: float = 0.0  # fraction of samples whose t is drawn from [0, t_low_max)
     t_low_max: int = 100
     min_clip_frames: int = 0  # training clips shorter than this are left out
+    aug_scale: float = 0.0  # each window's motion scaled about its mean by exp(U(-a, a))
+    aug_offset: float = 0.0  # std (normalised units) of a random per-value offset and drift
+    aug_splice: float = 0.0  # probability that a window is spliced with another of its batch
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -272,8 +279,51 @@ def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2).mean()
 
 
+SPLICE_FADE = 6  # frames of the cross-fade at a splice
+
+
+def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    """On-the-fly augmentation of a batch of normalised windows [B, L, F], drawn afresh every
+    step so the training set has no finite list of windows a denoiser could memorise:
+    - `aug_scale` a: each window's motion about its own temporal mean times exp(U(-a, a));
+    - `aug_offset` s: plus c + d * (n / L - 1/2) per value, c and d ~ N(0, s^2) (a posture
+      shift and a slow drift);
+    - `aug_splice` p: with probability p, frames from a random cut on (the middle half of the
+      window) come from the next window of the batch, shifted to meet the first part (a
+      SPLICE_FADE-frame cross-fade of the offset), so the motion goes on from where it was;
+      the prosody vector stays the first window's.
+    Identity when all three are 0."""
+    b, n, f = x0.shape
+    dev = x0.device
+    x = x0
+    if tc.aug_splice > 0 and b > 1 and n >= 4 * SPLICE_FADE:
+        other = torch.roll(x, 1, dims=0)
+        cut = torch.randint(n // 4, 3 * n // 4, (b,), generator=gen).to(dev)
+        frame = torch.arange(n, device=dev).unsqueeze(0)  # [1, L]
+        after = (frame >= cut.unsqueeze(1)).float().unsqueeze(2)  # [B, L, 1]
+        # Offset that makes the second part start where the first part is at the cut,
+        # faded out over SPLICE_FADE frames so the spliced motion keeps its own trajectory.
+        idx = (cut - 1).clamp(min=0)
+        gap = x[torch.arange(b), idx] - other[torch.arange(b), cut]  # [B, F]
+        fade = (1.0 - (frame - cut.unsqueeze(1)).float() / SPLICE_FADE).clamp(0, 1)
+        spliced = x * (1 - after) + (other + gap.unsqueeze(1) * fade.unsqueeze(2)) * after
+        use = (torch.rand(b, generator=gen) < tc.aug_splice).to(dev).view(b, 1, 1)
+        x = torch.where(use, spliced, x)
+    if tc.aug_scale > 0:
+        s = torch.exp((torch.rand(b, 1, 1, generator=gen) * 2 - 1) * tc.aug_scale).to(dev)
+        mu = x.mean(dim=1, keepdim=True)
+        x = mu + (x - mu) * s
+    if tc.aug_offset > 0:
+        c = torch.randn(b, 1, f, generator=gen).to(dev) * tc.aug_offset
+        d = torch.randn(b, 1, f, generator=gen).to(dev) * tc.aug_offset
+        ramp = (torch.arange(n, device=dev).float() / n - 0.5).view(1, n, 1)
+        x = x + c + d * ramp
+    return x
+
+
 def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
            tc: TrainConfig, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    x0 = augment(x0, tc, gen)
     b = x0.shape[0]
     dev = x0.device
     t = torch.randint(0, sched.num_steps, (b,), generator=gen)
