@@ -134,3 +134,38 @@ def test_low_noise_fidelity_against_copy_and_mean():
     x0 = (torch.from_numpy(motion) - model.motion_mean) / model.motion_std
     assert f["1"]["mse"] == pytest.approx(float(x0.pow(2).mean()), rel=1e-6)
     assert f["1"]["hand_speed_ratio"] == 0.0  # the mean pose is constant: speed exactly 0
+
+
+def test_fidelity_train_rows_leave_out_the_clips_training_left_out():
+    """`fidelity_rows` with `min_clip_frames`: the train rows cover only the clips at least that
+    long. With the denoiser returning 0, a row's x0 MSE is the mean of its clips' mean x0^2, so
+    a short clip of large motion left in would move it (rel 1e-6)."""
+    import torch
+    from torch import nn
+
+    from s2m_export.data.clip import Clip
+    from s2m_export.export import load
+    from s2m_export.evaluate.run import EvalConfig, fidelity_rows
+    from conftest import ROOT
+
+    model = load(ROOT / "tests" / "fixtures" / "model_tiny.safetensors")
+
+    def clip(name, n, amp):
+        t = np.arange(n) / 30.0
+        m = (amp * np.sin(2 * np.pi * t)[:, None] * np.ones(129)[None]).astype(np.float32)
+        a = (0.1 * np.sin(2 * np.pi * 220 * np.arange(n * 16000 // 30) / 16000)).astype(np.float32)
+        return Clip("s", name, a, m, name)
+
+    class Zero(nn.Module):
+        def forward(self, x, t, e, uncond=False):
+            return torch.zeros_like(x)
+
+    model.denoiser = Zero()
+    n = min(60, model.cfg.motion.max_frames)
+    long, short = clip("long", n, 0.3), clip("short", n // 2, 3.0)
+    x0 = (torch.from_numpy(long.motion) - model.motion_mean) / model.motion_std
+    f = fidelity_rows(model, [long, short], [long], EvalConfig(min_clip_frames=n), log=lambda m: None)
+    assert f["train"]["1"]["mse"] == pytest.approx(float(x0.pow(2).mean()), rel=1e-6)
+    assert f["train"] == f["validation"]
+    f = fidelity_rows(model, [long, short], [long], EvalConfig(), log=lambda m: None)
+    assert f["train"]["1"]["mse"] > 2 * f["validation"]["1"]["mse"], "default: every clip"

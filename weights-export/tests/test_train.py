@@ -552,7 +552,7 @@ def test_augment_scale_offset_splice():
     """`augment`: the identity when off; scale keeps each window's mean and multiplies its
     deviation by one factor in [e^-a, e^a]; a splice takes the second part from the next
     window, continuous at the cut (the gap faded out over SPLICE_FADE frames) and exactly
-    that window's motion plus a constant after the fade; offset adds c + d * ramp."""
+    that window's motion after the fade; offset adds c + d * ramp."""
     g = torch.Generator().manual_seed(0)
     x = torch.randn(6, 60, 129, generator=g).cumsum(1) * 0.1  # smooth-ish walks
     tc = dn.TrainConfig()
@@ -577,7 +577,7 @@ def test_augment_scale_offset_splice():
         # continuous: the first spliced frame repeats the last original one (max abs 1e-6)
         assert (y[i, c] - x[i, c - 1]).abs().max() < 1e-6
         tail = y[i, c + dn.SPLICE_FADE:] - other[i, c + dn.SPLICE_FADE:]
-        assert (tail - tail[0]).abs().max() < 1e-6, "after the fade: the other window + 0"
+        assert tail.abs().max() < 1e-6, "after the fade: exactly the other window"
 
     tc = dn.TrainConfig(aug_offset=0.5)
     y = dn.augment(x, tc, torch.Generator().manual_seed(1))

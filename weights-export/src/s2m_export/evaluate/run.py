@@ -129,6 +129,16 @@ def low_noise_fidelity(model: S2MModel, clips: list[Clip], seed: int) -> dict:
     return out
 
 
+def fidelity_rows(model: S2MModel, train: list[Clip], val: list[Clip], ec: EvalConfig,
+                  log=print) -> dict:
+    """Low-noise fidelity of the validation clips and of the clips the denoiser trained on:
+    the training split less those `train --min-clip-frames` left out of its windows
+    (`ec.min_clip_frames`; the encoder and the FGD autoencoder still see them)."""
+    seen = training_clips(train, TrainConfig(min_clip_frames=ec.min_clip_frames), log=log)
+    return {"train": low_noise_fidelity(model, seen, ec.seed),
+            "validation": low_noise_fidelity(model, val, ec.seed)}
+
+
 def render_style(style: str, text: str, voice: str = "en-us+m3") -> np.ndarray:
     rate, pitch, amp = STYLES[style]
     lang, variant = voice.split("+")
@@ -235,11 +245,7 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
         "energy_speed_r_real": float(np.nanmean(real_r)),
         "energy_speed_r_real_shuffled": [float(np.nanmean(real_shuf)), float(np.nanstd(real_shuf))],
     }
-    # The train rows: the clips the denoiser trained on (train --min-clip-frames left the
-    # shorter ones out of its windows; the encoder and the autoencoder still see them).
-    seen = training_clips(train, TrainConfig(min_clip_frames=ec.min_clip_frames), log=log)
-    fidelity = {"train": low_noise_fidelity(model, seen, ec.seed),
-                "validation": low_noise_fidelity(model, val, ec.seed)}
+    fidelity = fidelity_rows(model, train, val, ec, log)
     result = {"model": model_path, "config": ec.__dict__, "summary": summary, "validation": rows,
               "unseen": style_rows, "real_envelope": envelope, "fidelity": fidelity,
               "minutes": round((time.time() - t0) / 60, 1)}
