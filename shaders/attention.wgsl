@@ -1,6 +1,9 @@
-// attention.wgsl — fused multi-head self-attention core (no mask), one query row per workgroup:
+// attention.wgsl — fused multi-head self-attention core, one query row per workgroup:
 // out[s, i, h] = softmax_j(q[s,i,h] · k[s,j,h] · scale) · v[s,j,h], scale = 1/sqrt(head_dim)
-// (nn.MultiheadAttention before out_proj). Two entry points, the same bindings and geometry:
+// (nn.MultiheadAttention before out_proj), optionally banded: with window > 0, tokens i, j > 0
+// (motion frames; token 0 is the condition token) with |i - j| > window are cut (score
+// NEG_BIG, weight exactly 0), as s2m_core::ops::band_cut. Key 0 is never cut, so every row
+// keeps a finite maximum. Two entry points, the same bindings and geometry:
 //   main_resident — len <= MAX_RESIDENT keys (the host's choice: `Kernel::attention`): the
 //     row's scores stay in workgroup memory; softmax as PyTorch computes it (max, exp, sum) with
 //     two tree reductions per row in all, whatever len is.
@@ -8,7 +11,7 @@
 //     rescaled per chunk), no scores buffer; two barriers-heavy reductions per chunk.
 //
 // Bindings (group 0):
-//   0  uniform        p   : AttentionParams { seqs, len, heads, head_dim, scale, _pad ×3 }
+//   0  uniform        p   : AttentionParams { seqs, len, heads, head_dim, scale, window, _pad ×2 }
 //   1  storage, read  qkv : [seqs·len, 3·d]  the in_proj output: Q | K | V column blocks,
 //                           each split into `heads` contiguous head_dim-wide slices, d = heads·head_dim
 //   2  storage, rw    out : [seqs·len, d]
@@ -22,7 +25,7 @@ struct AttentionParams {
     heads: u32,
     head_dim: u32,
     scale: f32,
-    _pad0: u32,
+    window: u32,
     _pad1: u32,
     _pad2: u32,
 }
@@ -68,8 +71,16 @@ fn load_q(r: Row, t: u32) {
     workgroupBarrier();
 }
 
-// scale · (q · k_j)
-fn score(r: Row, j: u32) -> f32 {
+// Whether query row i and key j are cut by the band (both motion frames, > window apart).
+fn cut(i: u32, j: u32) -> bool {
+    return p.window > 0u && i > 0u && j > 0u && max(i, j) - min(i, j) > p.window;
+}
+
+// scale · (q · k_j), or NEG_BIG where the band cuts query row i off from key j
+fn score(r: Row, i: u32, j: u32) -> f32 {
+    if (cut(i, j)) {
+        return NEG_BIG;
+    }
     let koff = r.k0 + j * r.stride;
     var dot = 0.0;
     for (var c = 0u; c < p.head_dim; c++) {
@@ -123,7 +134,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         let cnt = min(WG, p.len - j0);
         var sc = NEG_BIG;
         if (j < p.len) {
-            sc = score(r, j);
+            sc = score(r, wid.x, j);
         }
         let m_new = max(m, reduce_max(t, sc));
         let alpha = exp(m - m_new);
@@ -160,7 +171,7 @@ fn main_resident(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
     // Scores of keys t, t + WG, … and this thread's running max.
     var m_t = NEG_BIG;
     for (var j = t; j < p.len; j += WG) {
-        let sc = score(r, j);
+        let sc = score(r, wid.x, j);
         scores[j] = sc;
         m_t = max(m_t, sc);
     }

@@ -83,7 +83,8 @@ def test_documented_keys_present():
 
     den = keys("denoiser.safetensors")
     for k in ("x_t", "t", "prosody", "pe", "time_emb", "cond.token", "null.token", "cfg.x0",
-              "cond.input", "null.layers.1", "cond.x0", "null.x0"):
+              "cond.input", "null.layers.1", "cond.x0", "null.x0", "band.window",
+              "band.cond.layers.1", "band.null.x0", "band.cond.x0", "band.cfg.x0"):
         assert k in den, k
     ec = keys("ecapa.safetensors")
     for clip in ("f8", "f40"):

@@ -87,3 +87,49 @@ def test_random_layers_differ():
     b = sd["seqTransEncoder.layers.1.linear1.weight"]
     assert not torch.equal(a, b)
     assert not torch.equal(sd["seqTransEncoder.layers.0.norm1.weight"], torch.ones(32))
+
+
+def test_band_mask_and_locality():
+    """attn_window: the mask cuts exactly the frame pairs more than W apart (never the
+    condition token's row or column); with one layer, moving frame 20 leaves every frame more
+    than W from it unchanged and moves the others; W = 0 is MDM's full attention."""
+    from s2m_export.mdm import band_mask
+
+    assert band_mask(10, 0) is None
+    m = band_mask(10, 2)
+    for i in range(10):
+        for j in range(10):
+            assert bool(m[i, j]) == (i > 0 and j > 0 and abs(i - j) > 2), (i, j)
+    torch.manual_seed(0)
+    cfg = DenoiserConfig(latent_dim=32, num_heads=2, num_layers=1, ff_size=64, prosody_dim=16,
+                         attn_window=3)
+    den = MDM(cfg).eval()
+    x = torch.randn(1, 40, 129)
+    t, p = torch.tensor([9]), torch.randn(1, 16)
+    x2 = x.clone()
+    x2[0, 19] += 1.0  # frame 20 = token 20
+    with torch.no_grad():
+        moved = (den(x2, t, p) - den(x, t, p)).abs().amax(-1)[0]
+    for f in range(40):
+        assert bool(moved[f] == 0) == (abs(f + 1 - 20) > 3), (f + 1, float(moved[f]))
+
+
+def test_attn_window_in_config_json():
+    """Omitted from the JSON at 0 (earlier files keep their bytes), written and read back
+    otherwise; negative windows are rejected."""
+    from s2m_export.config import ModelConfig
+
+    cfg = preset("tiny")
+    assert "attn_window" not in cfg.to_json_dict()["denoiser"]
+    assert ModelConfig.from_json_dict(cfg.to_json_dict()).denoiser.attn_window == 0
+    cfg.denoiser.attn_window = 8
+    j = cfg.to_json_dict()
+    assert j["denoiser"]["attn_window"] == 8
+    assert ModelConfig.from_json_dict(j).denoiser.attn_window == 8
+    j["denoiser"]["attn_window"] = -1
+    try:
+        ModelConfig.from_json_dict(j)
+    except ValueError as e:
+        assert "attn_window" in str(e)
+    else:
+        raise AssertionError("a negative attn_window was accepted")

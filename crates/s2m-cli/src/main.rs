@@ -539,9 +539,13 @@ fn write_info(model: &Model, json: Option<&str>, out: &mut impl Write) -> std::i
     writeln!(out, "file:        {}", model.path.display())?;
     writeln!(out, "preset:      {}", c.preset)?;
     writeln!(out, "parameters:  {}", model.n_params)?;
+    let attention = match d.attn_window {
+        0 => String::new(),
+        w => format!(" attention=±{w} frames"),
+    };
     writeln!(
         out,
-        "denoiser:    MDM d={} heads={} layers={} ff={} prosody_dim={}",
+        "denoiser:    MDM d={} heads={} layers={} ff={} prosody_dim={}{attention}",
         d.latent_dim, d.num_heads, d.num_layers, d.ff_size, d.prosody_dim
     )?;
     writeln!(

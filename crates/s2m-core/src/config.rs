@@ -156,6 +156,15 @@ pub struct DenoiserConfig {
     pub max_len: usize,
     /// `layer_norm_eps` of `nn.TransformerEncoderLayer` (1e-5).
     pub layer_norm_eps: f64,
+    /// Banded self-attention (ours, not MDM's): when positive, motion frames `i`, `j` with
+    /// `|i - j| > attn_window` do not attend to each other; the condition token attends to
+    /// every frame and every frame to it. 0 (absent from the JSON): full attention, as MDM.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub attn_window: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 /// Gaussian diffusion settings (MDM's `create_gaussian_diffusion`).
@@ -702,6 +711,28 @@ pub(crate) mod tests {
         let cfg = ModelConfig::from_metadata(&meta(&c, "1")).expect("valid");
         assert_eq!(cfg.provenance.metrics, "FGD 12.3 on held-out");
         assert_eq!(cfg.provenance.commit, "0123abc");
+    }
+
+    #[test]
+    fn attn_window_is_optional_and_round_trips() {
+        // Absent (every MDM-style file): 0, full attention; serialised back without the key.
+        let cfg = ModelConfig::from_metadata(&meta(&tiny_json(), "1")).expect("valid");
+        assert_eq!(cfg.denoiser.attn_window, 0);
+        let json = serde_json::to_value(&cfg.denoiser).expect("serialise");
+        assert!(json.get("attn_window").is_none(), "{json}");
+        let mut c = tiny_json();
+        c["denoiser"]["attn_window"] = 8.into();
+        let cfg = ModelConfig::from_metadata(&meta(&c, "1")).expect("valid");
+        assert_eq!(cfg.denoiser.attn_window, 8);
+        assert_eq!(
+            serde_json::to_value(&cfg.denoiser).expect("serialise")["attn_window"],
+            8
+        );
+        c["denoiser"]["attn_window"] = (-1).into();
+        let e = ModelConfig::from_metadata(&meta(&c, "1"))
+            .expect_err("negative")
+            .to_string();
+        assert!(e.contains("not a valid v1 config") && e.contains("-1"), "{e}");
     }
 
     #[test]

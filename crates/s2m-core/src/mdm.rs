@@ -70,6 +70,8 @@ pub struct MultiheadAttention {
     pub out_proj: Linear,
     /// Number of heads.
     pub num_heads: usize,
+    /// The denoiser's `attn_window` (0: full attention; see [`ops::band_cut`]).
+    pub window: usize,
 }
 
 /// Mirrors `torch.nn.TransformerEncoderLayer(d, heads, ff, dropout, activation="gelu")` with
@@ -98,6 +100,7 @@ impl TransformerEncoderLayer {
                 in_proj_bias: sa.get1("in_proj_bias", 3 * d)?,
                 out_proj: Linear::load(&sa.pp("out_proj"), d, d)?,
                 num_heads: cfg.num_heads,
+                window: cfg.attn_window,
             },
             linear1: Linear::load(&w.pp("linear1"), d, ff)?,
             linear2: Linear::load(&w.pp("linear2"), ff, d)?,
@@ -118,7 +121,7 @@ impl TransformerEncoderLayer {
             let k = qkv.slice(s![rows.clone(), d..2 * d]);
             let v = qkv.slice(s![rows.clone(), 2 * d..3 * d]);
             attn.slice_mut(s![rows, ..])
-                .assign(&ops::attention(q, k, v, sa.num_heads));
+                .assign(&ops::attention(q, k, v, sa.num_heads, sa.window));
         }
         x += &sa.out_proj.forward(attn.view());
         self.norm1.forward_inplace(x.view_mut());
@@ -610,6 +613,7 @@ fn encoder_layer(
         )));
     }
     let hd = d / heads;
+    let window = sa.window;
     let ff = layer.linear1.weight.nrows();
     let scale = 1.0 / (hd as f32).sqrt();
     let in_bias = sl(&sa.in_proj_bias, "in_proj_bias")?;
@@ -673,7 +677,9 @@ fn encoder_layer(
                         let p = &mut p[..l * nq];
                         let qt = qkv.slice(s![r..r + hd, t0 + q0..t0 + q0 + nq]);
                         ops::gemm(mat_mut(p, l, nq)?, kt.t(), qt, Accum::Replace)?;
+                        ops::band_fill_columns(p, nq, q0, window, f32::NEG_INFINITY);
                         ops::scaled_softmax_columns(p, nq, scale, mx, sum);
+                        ops::band_fill_columns(p, nq, q0, window, 0.0);
                         ops::gemm(o.slice_mut(s![.., q0..q0 + nq]), vt, mat(p, l, nq)?, Accum::Replace)?;
                         q0 += nq;
                     }
@@ -750,6 +756,43 @@ mod tests {
             fast.shape(),
             1e-6,
         );
+    }
+
+    #[test]
+    fn banded_fast_forward_matches_reference_and_is_local() {
+        // 70 frames cut into query chunks and token blocks; windows 1, 5 and one past the length.
+        for window in [1, 5, 80] {
+            let mut cfg = denoiser_config(48, 4, 1, 80, 24);
+            cfg.attn_window = window;
+            let mdm = random_mdm(cfg, 6);
+            let (x, p) = inputs(2, 70, 24);
+            let fast = mdm.forward(x.view(), 123, p.view()).unwrap();
+            let reference = mdm.forward_reference(x.view(), 123, p.view()).unwrap();
+            // rel L2 1e-6, as the full-attention comparison above
+            assert_rel_l2(
+                &format!("banded (window {window}) fast vs reference"),
+                fast.as_slice().unwrap(),
+                reference.as_slice().unwrap(),
+                fast.shape(),
+                1e-6,
+            );
+            // One layer: frame i reads only frames within the window and the condition token
+            // (whose layer input does not depend on the frames), so moving frame 40 leaves
+            // every frame farther than `window` from it bit-identical, and moves the others.
+            let mut x2 = x.clone();
+            x2.slice_mut(s![.., 39, ..]).mapv_inplace(|v| v + 1.0); // frame 40 = token 40
+            for (name, out) in [
+                ("fast", mdm.forward(x2.view(), 123, p.view()).unwrap()),
+                ("reference", mdm.forward_reference(x2.view(), 123, p.view()).unwrap()),
+            ] {
+                let base = if name == "fast" { &fast } else { &reference };
+                for f in 0..70 {
+                    let same = out.slice(s![.., f, ..]) == base.slice(s![.., f, ..]);
+                    let far = (f + 1usize).abs_diff(40) > window;
+                    assert_eq!(same, far, "{name}, window {window}: frame {} changed: {}", f + 1, !same);
+                }
+            }
+        }
     }
 
     #[test]

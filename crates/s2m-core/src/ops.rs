@@ -65,11 +65,27 @@ pub fn softmax_rows_inplace(mut x: ArrayViewMut2<f32>) {
     }
 }
 
-/// Multi-head scaled dot-product attention without a mask, for one sequence.
-/// `q, k, v`: `[len, heads·head_dim]`, heads are contiguous `head_dim`-wide column
-/// slices (PyTorch `nn.MultiheadAttention`); returns `[len, heads·head_dim]`
-/// (before the output projection).
-pub fn attention(q: ArrayView2<f32>, k: ArrayView2<f32>, v: ArrayView2<f32>, heads: usize) -> Array2<f32> {
+/// Whether banded self-attention (`attn_window` = `window` > 0, the denoiser config) cuts query
+/// token `q` off from key token `k` of one sequence: both are motion frames (token 0 is the
+/// condition token, which sees and is seen by every frame) more than `window` frames apart.
+/// `window` 0 cuts nothing (full attention, as MDM).
+#[inline]
+pub fn band_cut(window: usize, q: usize, k: usize) -> bool {
+    window > 0 && q > 0 && k > 0 && q.abs_diff(k) > window
+}
+
+/// Multi-head scaled dot-product attention for one sequence, masked by [`band_cut`] with
+/// `window` (0: no mask). `q, k, v`: `[len, heads·head_dim]`, heads are contiguous
+/// `head_dim`-wide column slices (PyTorch `nn.MultiheadAttention`); returns
+/// `[len, heads·head_dim]` (before the output projection). A cut score is −∞ before the
+/// softmax (PyTorch's boolean `src_mask`), so its weight is exactly 0.
+pub fn attention(
+    q: ArrayView2<f32>,
+    k: ArrayView2<f32>,
+    v: ArrayView2<f32>,
+    heads: usize,
+    window: usize,
+) -> Array2<f32> {
     let (len, width) = q.dim();
     assert_eq!(
         width % heads,
@@ -82,11 +98,33 @@ pub fn attention(q: ArrayView2<f32>, k: ArrayView2<f32>, v: ArrayView2<f32>, hea
     for h in 0..heads {
         let cols = ndarray::s![.., h * hd..(h + 1) * hd];
         let mut scores = q.slice(cols).dot(&k.slice(cols).t());
-        scores.mapv_inplace(|s| s * scale);
+        scores.indexed_iter_mut().for_each(|((i, j), s)| {
+            *s = if band_cut(window, i, j) {
+                f32::NEG_INFINITY
+            } else {
+                *s * scale
+            };
+        });
         softmax_rows_inplace(scores.view_mut());
         out.slice_mut(cols).assign(&scores.dot(&v.slice(cols)));
     }
     out
+}
+
+/// `value` into the [`band_cut`] entries of `s [keys, queries]` (row-major, `queries` columns:
+/// query tokens `q0..q0 + queries` of one sequence) — the fast path's mask, −∞ before
+/// [`scaled_softmax_columns`] and 0 after it (its clamped exp leaves ~1e-38 there).
+pub fn band_fill_columns(s: &mut [f32], queries: usize, q0: usize, window: usize, value: f32) {
+    if window == 0 || queries == 0 {
+        return;
+    }
+    for (k, row) in s.chunks_exact_mut(queries).enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            if band_cut(window, q0 + j, k) {
+                *v = value;
+            }
+        }
+    }
 }
 
 /// Sinusoidal positional encoding rows `0..len` for width `d` (MDM's `PositionalEncoding`):

@@ -215,6 +215,7 @@ pub fn denoiser_config(d: usize, heads: usize, layers: usize, ff: usize, prosody
         prosody_dim: prosody,
         max_len: 5000,
         layer_norm_eps: 1e-5,
+        attn_window: 0,
     }
 }
 
@@ -326,6 +327,7 @@ pub fn random_mdm(cfg: DenoiserConfig, seed: u64) -> Mdm {
                 in_proj_bias: r.a1(3 * d, 0.1),
                 out_proj: r.linear(d, d),
                 num_heads: cfg.num_heads,
+                window: cfg.attn_window,
             },
             linear1: r.linear(d, ff),
             linear2: r.linear(ff, d),

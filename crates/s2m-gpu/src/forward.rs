@@ -376,6 +376,7 @@ fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result
             heads: heads as u32,
             head_dim: hd as u32,
             scale: 1.0 / (hd as f32).sqrt(), // exactly ops::attention's f32 scale
+            window: cfg.attn_window as u32,
             ..Default::default()
         };
         let aflops = 4.0 * (shape.seqs * heads * len * len * hd) as f64;

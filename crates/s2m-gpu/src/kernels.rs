@@ -187,7 +187,8 @@ pub struct AttentionParams {
     pub heads: u32,
     pub head_dim: u32,
     pub scale: f32,
-    pub _pad0: u32,
+    /// The denoiser's `attn_window` (0: no mask; `s2m_core::ops::band_cut`).
+    pub window: u32,
     pub _pad1: u32,
     pub _pad2: u32,
 }

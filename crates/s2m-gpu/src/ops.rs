@@ -84,8 +84,15 @@ pub fn linear(
     Array2::from_shape_vec((m, n), out).map_err(|e| Error::InvalidArgument(e.to_string()))
 }
 
-/// Attention core for `qkv [seqs·len, 3d]` (in_proj output) → `[seqs·len, d]`.
-pub fn attention(ctx: &GpuContext, qkv: ArrayView2<'_, f32>, seqs: usize, heads: usize) -> Result<Array2<f32>> {
+/// Attention core for `qkv [seqs·len, 3d]` (in_proj output) → `[seqs·len, d]`, banded by
+/// `window` as `s2m_core::ops::attention` (0: full attention).
+pub fn attention(
+    ctx: &GpuContext,
+    qkv: ArrayView2<'_, f32>,
+    seqs: usize,
+    heads: usize,
+    window: usize,
+) -> Result<Array2<f32>> {
     let (rows, w3) = qkv.dim();
     if seqs == 0 || rows % seqs != 0 || w3 % 3 != 0 || (w3 / 3) % heads != 0 {
         return Err(Error::InvalidArgument(format!(
@@ -104,6 +111,7 @@ pub fn attention(ctx: &GpuContext, qkv: ArrayView2<'_, f32>, seqs: usize, heads:
         heads: heads as u32,
         head_dim: hd as u32,
         scale: 1.0 / (hd as f32).sqrt(),
+        window: u32::try_from(window).map_err(|_| Error::InvalidArgument(format!("attention: window {window}")))?,
         ..Default::default()
     };
     let out = run_one(

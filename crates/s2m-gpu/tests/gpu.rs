@@ -131,7 +131,7 @@ fn parameter_structs_match_wgsl_layout() {
                 heads: u32,
                 head_dim: u32,
                 scale: f32,
-                _pad0: u32,
+                window: u32,
                 _pad1: u32,
                 _pad2: u32,
             }),
@@ -388,9 +388,10 @@ fn erf_and_gelu_match_libm() {
 fn attention_matches_cpu_for_ragged_lengths() {
     let (_g, ctx) = gpu("attention_matches_cpu_for_ragged_lengths");
     let mut r = Rng::new(3);
-    // (seqs, len, heads, head_dim): lengths below, at and above the 64-key chunk (the resident
-    // kernel), and two above ATTENTION_MAX_RESIDENT = 2048 (the online kernel: a partial last
-    // chunk, and an exact multiple of 64)
+    // (seqs, len, heads, head_dim, attn_window): lengths below, at and above the 64-key chunk
+    // (the resident kernel), and two above ATTENTION_MAX_RESIDENT = 2048 (the online kernel: a
+    // partial last chunk, and an exact multiple of 64); each with full attention and banded
+    // (windows below a chunk, so the online kernel meets chunks whose only key would be cut)
     for &(seqs, len, heads, hd) in &[
         (1, 1, 1, 4),
         (2, 7, 2, 16),
@@ -400,20 +401,23 @@ fn attention_matches_cpu_for_ragged_lengths() {
         (1, 2049, 1, 4),
         (2, 2112, 1, 8),
     ] {
-        let d = heads * hd;
-        let qkv = r.a2(seqs * len, 3 * d, 1.0);
-        let mut want = Array2::<f32>::zeros((seqs * len, d));
-        for sq in 0..seqs {
-            let rows = sq * len..(sq + 1) * len;
-            let q = qkv.slice(s![rows.clone(), 0..d]);
-            let k = qkv.slice(s![rows.clone(), d..2 * d]);
-            let v = qkv.slice(s![rows.clone(), 2 * d..3 * d]);
-            want.slice_mut(s![rows, ..]).assign(&ops::attention(q, k, v, heads));
+        for window in [0, 3, 40] {
+            let d = heads * hd;
+            let qkv = r.a2(seqs * len, 3 * d, 1.0);
+            let mut want = Array2::<f32>::zeros((seqs * len, d));
+            for sq in 0..seqs {
+                let rows = sq * len..(sq + 1) * len;
+                let q = qkv.slice(s![rows.clone(), 0..d]);
+                let k = qkv.slice(s![rows.clone(), d..2 * d]);
+                let v = qkv.slice(s![rows.clone(), 2 * d..3 * d]);
+                want.slice_mut(s![rows, ..])
+                    .assign(&ops::attention(q, k, v, heads, window));
+            }
+            let got = s2m_gpu::ops::attention(&ctx, qkv.view(), seqs, heads, window).unwrap();
+            // NMSE ≤ OP_BAR; both kernels sum in another order than the CPU, ≤ 8e-13 in practice
+            let name = format!("attention s{seqs} l{len} h{heads}x{hd} window {window}");
+            nmse_arrays(&name, &got, &want, OP_BAR);
         }
-        let got = s2m_gpu::ops::attention(&ctx, qkv.view(), seqs, heads).unwrap();
-        // NMSE ≤ OP_BAR; both kernels sum in another order than the CPU, ≤ 8e-13 in practice
-        let name = format!("attention s{seqs} l{len} h{heads}x{hd}");
-        nmse_arrays(&name, &got, &want, OP_BAR);
     }
 }
 
@@ -707,8 +711,7 @@ fn fixture_model_forward_matches_golden_and_cpu() {
     let file = s2m_core::weights::WeightsFile::open(&model).unwrap_or_else(|e| panic!("fixture: {e}"));
     let g = s2m_core::weights::WeightsFile::open(&golden).unwrap_or_else(|e| panic!("fixture: {e}"));
     let (_g, ctx) = gpu("fixture_model_forward_matches_golden_and_cpu");
-    let cfg = s2m_core::config::ModelConfig::from_weights(&file).unwrap();
-    let mdm = Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap();
+    let mut cfg = s2m_core::config::ModelConfig::from_weights(&file).unwrap();
     let root = g.root();
     let x_t = root.get_any("x_t").unwrap();
     let n = x_t.shape()[0];
@@ -718,24 +721,36 @@ fn fixture_model_forward_matches_golden_and_cpu() {
     let mut prosody = Array2::<f32>::zeros((2, e.len()));
     prosody.row_mut(0).assign(&e);
     let x2 = ndarray::concatenate(Axis(0), &[x_t.view(), x_t.view()]).unwrap();
-    let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
-    let got = den.forward(x2.view(), t, prosody.view()).unwrap();
-    let cpu = mdm.forward(x2.view(), t, prosody.view()).unwrap();
-    // GPU vs CPU: NMSE ≤ OP_BAR
-    nmse_arrays("fixture forward GPU vs CPU", &got, &cpu, OP_BAR);
-    for (i, key) in ["cond.x0", "null.x0"].iter().enumerate() {
-        let want = root.get2(key, [n, 129]).unwrap();
-        let g = got.index_axis(Axis(0), i).to_owned();
-        // vs PyTorch: rel L2 ≤ 1e-5 (SPEC §9 denoiser-forward bar)
-        let d = diff(g.as_slice().unwrap(), want.as_slice().unwrap());
-        eprintln!("fixture {key} GPU vs PyTorch: rel L2 {:.2e} (bar 1e-5)", d.rel_l2);
-        assert_rel_l2(
-            &format!("fixture {key}"),
-            g.as_slice().unwrap(),
-            want.as_slice().unwrap(),
-            &[n, 129],
-            1e-5,
+    // Full attention (MDM), then the same weights banded (`band.*`, attn_window = band.window).
+    let band = root.get_i64("band.window").unwrap()[[0]] as usize;
+    for (window, prefix) in [(0, ""), (band, "band.")] {
+        cfg.denoiser.attn_window = window;
+        let mdm = Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap();
+        let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+        let got = den.forward(x2.view(), t, prosody.view()).unwrap();
+        let cpu = mdm.forward(x2.view(), t, prosody.view()).unwrap();
+        // GPU vs CPU: NMSE ≤ OP_BAR
+        nmse_arrays(
+            &format!("fixture forward (window {window}) GPU vs CPU"),
+            &got,
+            &cpu,
+            OP_BAR,
         );
+        for (i, key) in ["cond.x0", "null.x0"].iter().enumerate() {
+            let key = format!("{prefix}{key}");
+            let want = root.get2(&key, [n, 129]).unwrap();
+            let g = got.index_axis(Axis(0), i).to_owned();
+            // vs PyTorch: rel L2 ≤ 1e-5 (SPEC §9 denoiser-forward bar)
+            let d = diff(g.as_slice().unwrap(), want.as_slice().unwrap());
+            eprintln!("fixture {key} GPU vs PyTorch: rel L2 {:.2e} (bar 1e-5)", d.rel_l2);
+            assert_rel_l2(
+                &format!("fixture {key}"),
+                g.as_slice().unwrap(),
+                want.as_slice().unwrap(),
+                &[n, 129],
+                1e-5,
+            );
+        }
     }
 }
 

@@ -99,6 +99,11 @@ class DenoiserConfig:
     prosody_dim: int = 512
     max_len: int = 5000
     layer_norm_eps: float = 1e-5
+    # Banded self-attention (ours, not MDM's): > 0 lets each motion frame attend only to the
+    # frames within ±attn_window of it and to the condition token, which attends to every
+    # frame. 0: full attention, as MDM (and omitted from the config JSON, so files without it
+    # keep their bytes).
+    attn_window: int = 0
 
 
 @dataclass
@@ -153,6 +158,8 @@ class ModelConfig:
             raise ValueError(
                 f"prosody_encoder.embed_dim {e.embed_dim} != denoiser.prosody_dim {d.prosody_dim}"
             )
+        if d.attn_window < 0:
+            raise ValueError(f"denoiser.attn_window {d.attn_window} must be >= 0")
         if d.latent_dim % d.num_heads != 0:
             raise ValueError(f"latent_dim {d.latent_dim} not divisible by num_heads {d.num_heads}")
         if d.motion_dim != self.motion.dim:
@@ -171,6 +178,8 @@ class ModelConfig:
         for k in ("metrics", "commit"):
             if not out["provenance"][k]:
                 del out["provenance"][k]
+        if not out["denoiser"]["attn_window"]:
+            del out["denoiser"]["attn_window"]
         return out
 
     @staticmethod

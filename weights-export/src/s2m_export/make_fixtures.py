@@ -33,6 +33,9 @@ ETA1_NOISE_SEED = 2025
 ETA1_PROSODY_SEED = 44
 CLI_SEED = 42
 DENOISER_T = 417
+# denoiser.safetensors `band.*`: the same weights and inputs with banded self-attention
+# (`attn_window`, ours), narrow enough that N_FRAMES = 12 frames are cut.
+BAND_WINDOW = 3
 # denoiser.safetensors `pe_table`: every row a timestep embedding reads (t = 0..999, which also
 # covers every sequence position of a window up to 999 frames), then every 100th row to max_len.
 PE_TABLE_DENSE = 1000
@@ -205,6 +208,18 @@ def make_denoiser(model: S2MModel) -> dict[str, Tensor]:
                   | set(range(PE_TABLE_DENSE, max_len, PE_TABLE_STRIDE)) | {max_len - 1})
     out["pe_table.rows"] = torch.tensor(rows, dtype=torch.int64)
     out["pe_table"] = den.pe[rows]
+    # New keys only (after every earlier one): the model with attn_window = BAND_WINDOW.
+    band = copy.deepcopy(den)
+    band.cfg.attn_window = BAND_WINDOW
+    out["band.window"] = torch.tensor([BAND_WINDOW], dtype=torch.int64)
+    with torch.no_grad():
+        for name, unc in (("cond", False), ("null", True)):
+            cap = {}
+            band(x_t.unsqueeze(0), t, prosody.unsqueeze(0), uncond=unc, capture=cap)
+            for i in range(den.cfg.num_layers):
+                out[f"band.{name}.layers.{i}"] = cap[f"layers.{i}"][0]
+            out[f"band.{name}.x0"] = cap["x0"][0]
+        out["band.cfg.x0"] = guided(band, x_t.unsqueeze(0), t, prosody.unsqueeze(0), GUIDANCE)[0]
     return out
 
 

@@ -118,14 +118,29 @@ class MDM(nn.Module):
             capture["time_emb"] = time_emb
             capture["token"] = token
             capture["input"] = seq.transpose(0, 1)
+        mask = band_mask(n + 1, self.cfg.attn_window, device=x.device)
         for i, layer in enumerate(self.seqTransEncoder.layers):
-            seq = layer(seq)
+            seq = layer(seq, src_mask=mask)
             if capture is not None:
                 capture[f"layers.{i}"] = seq.transpose(0, 1)
         out = self.output_process(seq[1:]).transpose(0, 1)  # drop the cond token -> [B, N, F]
         if capture is not None:
             capture["x0"] = out
         return out
+
+
+def band_mask(n_tokens: int, window: int, device=None) -> Tensor | None:
+    """The `attn_window` mask over the sequence [cond token, frames...] as
+    `nn.TransformerEncoderLayer`'s boolean `src_mask` (True: not attended): motion frames i, j
+    (tokens 1..) with |i - j| > window are cut; row and column 0 (the condition token) stay
+    open, so no row is empty. None for window 0 (full attention)."""
+    if window <= 0:
+        return None
+    idx = torch.arange(n_tokens, device=device)
+    far = (idx[:, None] - idx[None, :]).abs() > window
+    far[0, :] = False
+    far[:, 0] = False
+    return far
 
 
 def guided(model: MDM, x: Tensor, t: Tensor, prosody: Tensor, scale: float) -> Tensor:

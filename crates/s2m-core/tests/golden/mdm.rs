@@ -157,6 +157,57 @@ fn denoiser_cond_null_and_cfg_match_pytorch() {
     rel("cfg.x0", sl(&cfg), sl(&fx.a2("cfg.x0")), &[n, 129]);
 }
 
+/// `band.*`: the same weights with banded self-attention (`attn_window` = `band.window`, ours,
+/// not MDM's) vs the PyTorch reference's boolean `src_mask`: every layer and x0 of cond, null,
+/// and CFG, through the traced (reference) path and the batched fast path, rel L2 ≤ 1e-5 as
+/// the full-attention goldens. The window cuts these 12 frames: the banded x0 is checked to be
+/// far from the full-attention one, so a mask that is ignored fails.
+#[test]
+fn banded_denoiser_matches_pytorch() {
+    let (_, fx) = setup();
+    let model = WeightsFile::open(fixtures_dir().join("model_tiny.safetensors")).expect("model_tiny fixture");
+    let mut cfg = ModelConfig::from_weights(&model).expect("config");
+    cfg.denoiser.attn_window = fx.file.root().get_i64("band.window").expect("band.window")[[0]] as usize;
+    let mdm = Mdm::load(&model.root().pp("denoiser"), &cfg.denoiser).expect("load denoiser");
+    let x_t = fx.a2("x_t");
+    let t = fx.file.root().get_i64("t").expect("t")[[0]] as usize;
+    let prosody = fx.a1("prosody");
+    let null = Array1::<f32>::zeros(prosody.len());
+    let (n, d) = (x_t.nrows(), mdm.cfg.latent_dim);
+    for (name, e) in [("cond", &prosody), ("null", &null)] {
+        let tr = mdm.forward_traced(x_t.view(), t, e.view()).expect("forward");
+        for (i, l) in tr.layers.iter().enumerate() {
+            let k = format!("band.{name}.layers.{i}");
+            rel(&k, sl(l), sl(&fx.a2(&k)), &[n + 1, d]);
+        }
+        let k = format!("band.{name}.x0");
+        rel(&k, sl(&tr.x0), sl(&fx.a2(&k)), &[n, 129]);
+        // The band matters here: banded vs full-attention x0 differ by far more than the bar.
+        let full = fx.a2(&format!("{name}.x0"));
+        let apart = diff(sl(&tr.x0), sl(&full)).rel_l2;
+        assert!(
+            apart > 0.1,
+            "band.{name}.x0 is only {apart:.2e} (rel L2) from full attention"
+        );
+    }
+    let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
+    let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
+    let out = mdm.forward(xb.view(), t, pb.view()).expect("batched forward");
+    let (cond, uncond) = (
+        out.index_axis(Axis(0), 0).to_owned(),
+        out.index_axis(Axis(0), 1).to_owned(),
+    );
+    rel("batched band.cond.x0", sl(&cond), sl(&fx.a2("band.cond.x0")), &[n, 129]);
+    rel(
+        "batched band.null.x0",
+        sl(&uncond),
+        sl(&fx.a2("band.null.x0")),
+        &[n, 129],
+    );
+    let cfg_x0 = &uncond + &((&cond - &uncond) * 2.5f32);
+    rel("band.cfg.x0", sl(&cfg_x0), sl(&fx.a2("band.cfg.x0")), &[n, 129]);
+}
+
 #[test]
 fn denoiser_rejects_bad_inputs() {
     let (mdm, fx) = setup();

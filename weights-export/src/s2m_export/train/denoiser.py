@@ -84,6 +84,7 @@ class TrainConfig:
     num_heads: int = 0
     dropout: float = -1.0  # < 0: the preset's (paper 0.1)
     attn_dropout: float = -1.0  # dropout on the attention weights; < 0: the same as dropout
+    attn_window: int = -1  # banded self-attention, ± frames (0: full, as MDM); < 0: the preset's
     lengths: str = "45,90,150,240,300"  # window lengths (frames) of the buckets
     stride: int = 5  # window stride (frames)
     tokens: int = 5760  # frames per batch (batch = tokens // length); paper: 64 x 300
@@ -135,6 +136,8 @@ def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> Denoi
             setattr(d, k, v)
     if tc.dropout >= 0:
         d.dropout = tc.dropout
+    if tc.attn_window >= 0:
+        d.attn_window = tc.attn_window
     d.prosody_dim = prosody_dim
     d.max_len = max(d.max_len, max_frames + 1)
     return d
