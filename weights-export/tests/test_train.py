@@ -234,6 +234,57 @@ def test_rust_cli_generates_from_toy_export(toy_run, tmp_path):
     assert y.shape == (60, 129) and np.isfinite(y).all()
 
 
+def test_banded_toy_export_round_trips_through_the_rust_cli(toy_run, beat2_dir, tmp_path):
+    """`train --attn-window 3 --init MODEL` (the demo recipe's last stage, at toy size): the
+    export carries `attn_window` 3 in its config, its attention is banded (x0 differs from the
+    same weights at full attention), and the Rust CLI generates the reference's sample from it
+    (rel L2 <= 1e-4, SPEC §9's CLI round-trip bar)."""
+    out = tmp_path / "band"
+    _run(_train_cmd(beat2_dir, out, "--init", str(toy_run / "model.safetensors"),
+                    "--attn-window", "3"), cwd=SRC.parent)
+    model = out / "model.safetensors"
+    m = export.load(model)
+    assert m.cfg.denoiser.attn_window == 3
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 30, 129, generator=g)
+    p = torch.randn(1, m.cfg.denoiser.prosody_dim, generator=g)
+    t = torch.tensor([500])
+    with torch.no_grad():
+        banded = m.denoiser(x, t, p)
+        m.denoiser.cfg.attn_window = 0
+        full = m.denoiser(x, t, p)
+    assert (banded - full).abs().max() > 1e-3
+    exe = _cli_binary()
+    target = os.environ.get("CARGO_TARGET_DIR", ROOT / "target")
+    need(exe is not None, f"no s2m binary in {target}/{{release,debug}} "
+         "(cargo build --release -p s2m-cli)", env="S2M_REQUIRE_CLI")
+    wav = tmp_path / "one_second.wav"
+    audio.write_wav(wav, _speechlike(SR, np.random.default_rng(5)), SR)
+    r = subprocess.run([str(exe), "generate", str(wav), "--model", str(model), "-o",
+                        str(tmp_path / "x.npy"), "--sampler", "ddim", "--steps", "4",
+                        "--device", "cpu"],
+                       capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    assert r.returncode == 0, r.stderr
+    got = np.load(tmp_path / "x.npy")
+    ref = _reference_generate(model, wav, steps=4, seed=0)
+    assert np.linalg.norm(got - ref) / np.linalg.norm(ref) <= 1e-4
+
+
+def test_cond_noise_stays_on_the_unit_sphere():
+    """`--cond-noise σ`: σ 0 returns the vectors unchanged and draws nothing (the generator's
+    next draw is the same); otherwise unit vectors near the originals (mean cosine about
+    1/sqrt(1 + σ²·E) for E values), each moved."""
+    e = nn.functional.normalize(torch.randn(64, 128, generator=torch.Generator().manual_seed(1)), dim=-1)
+    g = torch.Generator().manual_seed(2)
+    assert dn.cond_noise(e, 0.0, g) is e
+    assert torch.equal(torch.rand(3, generator=g), torch.rand(3, generator=torch.Generator().manual_seed(2)))
+    y = dn.cond_noise(e, 0.06, torch.Generator().manual_seed(3))
+    assert torch.allclose(y.norm(dim=-1), torch.ones(64), atol=1e-6)
+    cos = (y * e).sum(-1)
+    want = 1 / (1 + 0.06 ** 2 * 128) ** 0.5
+    assert abs(float(cos.mean()) - want) < 0.03 and bool((cos < 1 - 1e-4).all())
+
+
 # ------------------------------------------------------------------------ loss semantics
 
 

@@ -118,12 +118,16 @@ pub fn band_fill_columns(s: &mut [f32], queries: usize, q0: usize, window: usize
     if window == 0 || queries == 0 {
         return;
     }
-    for (k, row) in s.chunks_exact_mut(queries).enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            if band_cut(window, q0 + j, k) {
-                *v = value;
-            }
+    // Key row k > 0 is cut from the query tokens q > 0 with q < k - window or q > k + window,
+    // i.e. columns j = q - q0 in first..low and high..queries.
+    let first = usize::from(q0 == 0); // query token 0 (the condition token) is never cut
+    for (k, row) in s.chunks_exact_mut(queries).enumerate().skip(1) {
+        let low = k.saturating_sub(window).saturating_sub(q0).min(queries);
+        if low > first {
+            row[first..low].fill(value);
         }
+        let high = (k + window + 1).saturating_sub(q0).clamp(first, queries);
+        row[high..].fill(value);
     }
 }
 
@@ -1030,6 +1034,33 @@ mod fast_tests {
         assert_eq!(gelu_f32(0.0), 0.0);
         assert_eq!(gelu_f32(1e4), 1e4);
         assert_eq!(gelu_f32(-1e4), 0.0);
+    }
+
+    #[test]
+    fn band_fill_columns_cuts_exactly_band_cut() {
+        // Query chunks starting at 0 (with the condition token) and past it, keys on both sides.
+        for &(keys, queries, q0, window) in &[
+            (1, 1, 0, 1),
+            (20, 20, 0, 3),
+            (40, 7, 0, 2),
+            (40, 7, 9, 2),
+            (600, 88, 512, 8),
+            (30, 30, 0, 40),
+        ] {
+            let mut s = vec![1.0f32; keys * queries];
+            band_fill_columns(&mut s, queries, q0, window, -5.0);
+            for k in 0..keys {
+                for j in 0..queries {
+                    let cut = band_cut(window, q0 + j, k);
+                    assert_eq!(
+                        s[k * queries + j] == -5.0,
+                        cut,
+                        "key {k}, query {}, window {window}",
+                        q0 + j
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -107,6 +107,7 @@ class TrainConfig:
     aug_scale: float = 0.0  # each window's motion scaled about its mean by exp(U(-a, a))
     aug_offset: float = 0.0  # std (normalised units) of a random per-value offset and drift
     aug_splice: float = 0.0  # probability that a window is spliced with another of its batch
+    cond_noise: float = 0.0  # std of the noise added to each prosody vector (then renormalised)
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -324,6 +325,16 @@ def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator) -> torch.Te
     return x
 
 
+def cond_noise(e: torch.Tensor, sigma: float, gen: torch.Generator) -> torch.Tensor:
+    """`--cond-noise σ`: each prosody vector moved by N(0, σ²) per value and put back on the
+    unit sphere the encoder's vectors live on, so the denoiser learns a neighbourhood of each
+    training vector rather than the point (σ 0: unchanged, and nothing is drawn)."""
+    if sigma <= 0:
+        return e
+    n = torch.randn(e.shape, generator=gen).to(e.device)
+    return nn.functional.normalize(e + sigma * n, dim=-1)
+
+
 def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
            tc: TrainConfig, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     x0 = augment(x0, tc, gen)
@@ -338,6 +349,7 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
     eps = torch.randn(x0.shape, generator=gen).to(dev)
     x_t = q_sample(sched, x0, t, eps)
     drop = (torch.rand(b, generator=gen) < tc.cond_drop_prob).to(dev)
+    e = cond_noise(e, tc.cond_noise, gen)
     x0_hat = model(x_t, t, e, uncond=drop)
     mse = (x0_hat - x0).pow(2).mean()
     vel = velocity_loss(x0_hat, x0)
