@@ -745,6 +745,12 @@ def mdm_section(rep: Report, label: str, model, m: MdmModules, prosody: torch.Te
                 frames: int, seed: int, binary: Path | None, model_path: Path, tmp: Path,
                 runs: list[tuple[str, int, float]]) -> None:
     dc = model.cfg.diffusion
+    if model.cfg.denoiser.attn_window:
+        rep.not_run("MDM", label, "all", "ours vs MDM",
+                    f"banded self-attention (attn_window {model.cfg.denoiser.attn_window}, ours) "
+                    "has no MDM counterpart; the Rust paths are checked against the reference's "
+                    "src_mask by the band.* goldens")
+        return
     if (dc.noise_schedule, dc.predict, dc.variance) != ("cosine", "x0", "fixed_small") or \
             dc.cosine_s != 0.008 or dc.max_beta != 0.999:
         rep.not_run("MDM", label, "all", "ours vs MDM",

@@ -204,15 +204,17 @@ def _reference_generate(model_path: Path, wav: Path, steps: int, seed: int) -> n
     return (x0 * m.motion_std + m.motion_mean).numpy()
 
 
-def test_rust_cli_generates_from_toy_export(toy_run, tmp_path):
+def _cli_matches_reference(model: Path, tmp_path: Path) -> Path:
+    """`s2m generate` (DDIM-4, CPU) on a 1 s WAV (30 frames <= the toy model's 32) against the
+    reference's sample: rel L2 <= 1e-4, SPEC §9's CLI round-trip bar (the Rust CLI's own tests
+    measure ~1e-6). Returns the s2m binary."""
     exe = _cli_binary()
     target = os.environ.get("CARGO_TARGET_DIR", ROOT / "target")
     need(exe is not None, f"no s2m binary in {target}/{{release,debug}} "
          "(cargo build --release -p s2m-cli)", env="S2M_REQUIRE_CLI")
     wav = tmp_path / "one_second.wav"
-    audio.write_wav(wav, _speechlike(SR, np.random.default_rng(5)), SR)  # 30 frames <= 32
+    audio.write_wav(wav, _speechlike(SR, np.random.default_rng(5)), SR)
     out = tmp_path / "x.npy"
-    model = toy_run / "model.safetensors"
     r = subprocess.run([str(exe), "generate", str(wav), "--model", str(model), "-o", str(out),
                         "--sampler", "ddim", "--steps", "4", "--device", "cpu"],
                        capture_output=True, text=True, timeout=TIMEOUT, check=False)
@@ -220,8 +222,13 @@ def test_rust_cli_generates_from_toy_export(toy_run, tmp_path):
     x = np.load(out)
     assert x.shape == (30, 129) and x.dtype == np.float32 and np.isfinite(x).all()
     ref = _reference_generate(model, wav, steps=4, seed=0)
-    # rel L2 <= 1e-4: SPEC §9's CLI round-trip bar (the Rust CLI's own tests measure ~1e-6)
     assert np.linalg.norm(x - ref) / np.linalg.norm(ref) <= 1e-4
+    return exe
+
+
+def test_rust_cli_generates_from_toy_export(toy_run, tmp_path):
+    model = toy_run / "model.safetensors"
+    exe = _cli_matches_reference(model, tmp_path)
     # 2 s = 60 frames is over the toy model's 32: generated in overlapping windows, every frame
     long = tmp_path / "two_seconds.wav"
     audio.write_wav(long, _speechlike(2 * SR, np.random.default_rng(6)), SR)
@@ -254,20 +261,7 @@ def test_banded_toy_export_round_trips_through_the_rust_cli(toy_run, beat2_dir, 
         m.denoiser.cfg.attn_window = 0
         full = m.denoiser(x, t, p)
     assert (banded - full).abs().max() > 1e-3
-    exe = _cli_binary()
-    target = os.environ.get("CARGO_TARGET_DIR", ROOT / "target")
-    need(exe is not None, f"no s2m binary in {target}/{{release,debug}} "
-         "(cargo build --release -p s2m-cli)", env="S2M_REQUIRE_CLI")
-    wav = tmp_path / "one_second.wav"
-    audio.write_wav(wav, _speechlike(SR, np.random.default_rng(5)), SR)
-    r = subprocess.run([str(exe), "generate", str(wav), "--model", str(model), "-o",
-                        str(tmp_path / "x.npy"), "--sampler", "ddim", "--steps", "4",
-                        "--device", "cpu"],
-                       capture_output=True, text=True, timeout=TIMEOUT, check=False)
-    assert r.returncode == 0, r.stderr
-    got = np.load(tmp_path / "x.npy")
-    ref = _reference_generate(model, wav, steps=4, seed=0)
-    assert np.linalg.norm(got - ref) / np.linalg.norm(ref) <= 1e-4
+    _cli_matches_reference(model, tmp_path)
 
 
 def test_cond_noise_stays_on_the_unit_sphere():

@@ -102,6 +102,28 @@ fn pe_table_matches_pytorch() {
     assert_close("pe_table", sl(&ours), sl(&table), table.shape(), Tolerance::abs(PE_ABS));
 }
 
+/// Cond and null in one batched call (as the CFG sampler does) vs `{prefix}cond.x0` and
+/// `{prefix}null.x0`, then CFG 2.5 vs `{prefix}cfg.x0`.
+fn batched_and_cfg(mdm: &Mdm, fx: &Fx, t: usize, prefix: &str) {
+    let (x_t, prosody) = (fx.a2("x_t"), fx.a1("prosody"));
+    let null = Array1::<f32>::zeros(prosody.len());
+    let n = x_t.nrows();
+    let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
+    let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
+    let out = mdm.forward(xb.view(), t, pb.view()).expect("batched forward");
+    let (cond, uncond) = (
+        out.index_axis(Axis(0), 0).to_owned(),
+        out.index_axis(Axis(0), 1).to_owned(),
+    );
+    for (name, got) in [("cond", &cond), ("null", &uncond)] {
+        let k = format!("{prefix}{name}.x0");
+        rel(&format!("batched {k}"), sl(got), sl(&fx.a2(&k)), &[n, 129]);
+    }
+    let cfg = &uncond + &((&cond - &uncond) * 2.5f32);
+    let k = format!("{prefix}cfg.x0");
+    rel(&k, sl(&cfg), sl(&fx.a2(&k)), &[n, 129]);
+}
+
 #[test]
 fn denoiser_cond_null_and_cfg_match_pytorch() {
     let (mdm, fx) = setup();
@@ -142,19 +164,7 @@ fn denoiser_cond_null_and_cfg_match_pytorch() {
     let tr = mdm.forward_traced(x_t.view(), t, null.view()).expect("forward");
     assert_eq!(tr.token, &mdm.embed_prosody.bias + &tr.time_emb);
 
-    // Batched cond + uncond in one call (as the CFG sampler does), then CFG 2.5.
-    let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
-    let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
-    let out = mdm.forward(xb.view(), t, pb.view()).expect("batched forward");
-    let (cond, uncond) = (
-        out.index_axis(Axis(0), 0).to_owned(),
-        out.index_axis(Axis(0), 1).to_owned(),
-    );
-    rel("batched cond.x0", sl(&cond), sl(&fx.a2("cond.x0")), &[n, 129]);
-    rel("batched null.x0", sl(&uncond), sl(&fx.a2("null.x0")), &[n, 129]);
-    let s = 2.5f32;
-    let cfg = &uncond + &((&cond - &uncond) * s);
-    rel("cfg.x0", sl(&cfg), sl(&fx.a2("cfg.x0")), &[n, 129]);
+    batched_and_cfg(&mdm, &fx, t, "");
 }
 
 /// `band.*`: the same weights with banded self-attention (`attn_window` = `band.window`, ours,
@@ -190,22 +200,7 @@ fn banded_denoiser_matches_pytorch() {
             "band.{name}.x0 is only {apart:.2e} (rel L2) from full attention"
         );
     }
-    let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
-    let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
-    let out = mdm.forward(xb.view(), t, pb.view()).expect("batched forward");
-    let (cond, uncond) = (
-        out.index_axis(Axis(0), 0).to_owned(),
-        out.index_axis(Axis(0), 1).to_owned(),
-    );
-    rel("batched band.cond.x0", sl(&cond), sl(&fx.a2("band.cond.x0")), &[n, 129]);
-    rel(
-        "batched band.null.x0",
-        sl(&uncond),
-        sl(&fx.a2("band.null.x0")),
-        &[n, 129],
-    );
-    let cfg_x0 = &uncond + &((&cond - &uncond) * 2.5f32);
-    rel("band.cfg.x0", sl(&cfg_x0), sl(&fx.a2("band.cfg.x0")), &[n, 129]);
+    batched_and_cfg(&mdm, &fx, t, "band.");
 }
 
 #[test]
