@@ -2,13 +2,16 @@
 # Train the bundled demo model from the real TalkSHOW clips in ../shared/data (README
 # "Training"), within 90 minutes on 2 cores: prosody encoder pretraining (espeak-ng + the clips'
 # speech, resemblyzer teacher; 13 min 15 s on the 2-core EPYC VM, corpus synthesis included),
-# then the denoiser with the `cpu-demo` preset in two stages: 9000 steps at lr 1e-3, then 6280
-# more at lr 3e-4 from the first stage's exported EMA weights (`--init`, a fresh optimiser).
-# Both stages train without the attention weights' dropout (`--attn-dropout 0`: 0.26 s a step
+# then the denoiser with the `cpu-demo` preset in three stages: 9000 steps at lr 1e-3, then 6280
+# more at lr 3e-4 from the first stage's exported EMA weights (`--init`, a fresh optimiser), then
+# 1500 at lr 1e-3 with banded self-attention (`--attn-window 8`: each frame attends to the
+# frames within ±8 and to the condition token) from the second stage's weights.
+# Every stage trains without the attention weights' dropout (`--attn-dropout 0`: 0.26 s a step
 # instead of 0.39 s; the other dropouts stay at 0.05) and without conan's two 2 s near-still
-# fragments (`--min-clip-frames 90`). Stage 2 stops at the 90-minute mark if it gets there
-# (`--max-minutes`, from what the earlier stages took). Then scripts/evaluate-demo.sh
-# evaluates it and installs it as assets/models/s2m-demo.safetensors.
+# fragments (`--min-clip-frames 90`). Stage 2 stops early if the 90-minute mark, less what
+# stage 3 needs (STAGE3_MINUTES, default 14), comes first (`--max-minutes`, from what the
+# earlier stages took). Then scripts/evaluate-demo.sh evaluates it and installs it as
+# assets/models/s2m-demo.safetensors.
 # Run after scripts/test.sh has made .venv. Finished stages are skipped (delete runs/demo to
 # start over).
 set -euo pipefail
@@ -32,9 +35,16 @@ if [ ! -f "$RUN/stage1/model.safetensors" ]; then
       --out "$RUN/stage1" "${resume[@]}"
 fi
 # Stage 2: the stage-1 model trained further at a lower learning rate, in what is left of the
-# 90 minutes (1.5 minutes kept for its data preparation and export).
-left=$(( 88 * 60 - ($(date +%s) - T0) ))
-$PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage1/model.safetensors" \
-    --init "$RUN/stage1/model.safetensors" --lr 3e-4 --steps "${CONT_STEPS:-6280}" \
-    --max-minutes "$(( left / 60 ))" --out "$RUN"
+# 90 minutes (1.5 minutes kept for its data preparation and export, and stage 3's share).
+if [ ! -f "$RUN/stage2/model.safetensors" ]; then
+  left=$(( (88 - ${STAGE3_MINUTES:-14}) * 60 - ($(date +%s) - T0) ))
+  minutes=$(( left / 60 < 1 ? 1 : left / 60 ))  # --max-minutes 0 would mean no limit
+  $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage1/model.safetensors" \
+      --init "$RUN/stage1/model.safetensors" --lr 3e-4 --steps "${CONT_STEPS:-6280}" \
+      --max-minutes "$minutes" --out "$RUN/stage2"
+fi
+# Stage 3: banded self-attention (±8 frames), fine-tuned from stage 2 (the parameters are the
+# same; only the mask is new).
+$PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage2/model.safetensors" \
+    --init "$RUN/stage2/model.safetensors" --attn-window 8 --lr 1e-3 --steps 1500 --out "$RUN"
 echo "train-demo: $(( ($(date +%s) - T0) / 60 )) min"

@@ -282,10 +282,11 @@ fn seams_between_windows_move_no_faster_than_the_inside_of_the_windows() {
         .filter(|&f| near(f))
         .map(|f| (f, v[f]))
         .fold((0, 0.0), |acc, x| if x.1 > acc.1 { x } else { acc });
-    // Bar: 8× the mean speed inside the windows. Measured: 6.0 (the demo model moves slowly,
-    // ~0.1 rad/s inside, and each window's own prosody vector shifts its resting pose, which the
-    // crossfade spreads over 16 frames); inpainting alone (crossfade 0) 7.9; neither inpainting
-    // nor crossfade (a hard cut between independent windows) 61.
+    // Bar: 8× the mean speed inside the windows. Measured with the bundled model of 2026-12-22
+    // (banded attention): 4.8 (each window's own prosody vector shifts its resting pose, which
+    // the crossfade spreads over 16 frames); inpainting alone (crossfade 0) 9.1; neither
+    // inpainting nor crossfade (a hard cut between independent windows) 26. (The previous,
+    // slower full-attention model: 6.0, 7.9 and 61.)
     let ratio = worst / mean_inside;
     eprintln!("seam speed: worst {worst:.5} at frame {worst_f}, inside mean {mean_inside:.5}, ratio {ratio:.2}");
     assert!(

@@ -110,10 +110,10 @@ struct CommonArgs {
     /// bundled in this binary (`s2m info` describes it).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Diffusion steps kept (DDIM default: 50; DDPM default: all 1000).
+    /// Diffusion steps kept (DDIM default: 20; DDPM default: all 1000).
     #[arg(long)]
     steps: Option<usize>,
-    /// The reverse process. The default, DDIM with 50 steps, was chosen by measurement on the
+    /// The reverse process. The default, DDIM with 20 steps, was chosen by measurement on the
     /// bundled model (README "Choosing the sampler"); ddpm with all 1000 steps is the paper's.
     #[arg(long, value_enum, default_value_t = SamplerArg::Ddim)]
     sampler: SamplerArg,

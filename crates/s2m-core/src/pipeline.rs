@@ -166,10 +166,11 @@ pub fn check_encoder_length(samples_16k: u64) -> Result<()> {
     Ok(())
 }
 
-/// DDIM step count when none is given: 50, chosen by measurement on the bundled model (README
-/// "Choosing the sampler": the fewest steps whose jitter stays within 2× the real motion's;
-/// DDIM-10 and -20 shake at 2.4×).
-pub const DEFAULT_DDIM_STEPS: usize = 50;
+/// DDIM step count when none is given: 20, chosen by measurement on the bundled model (README
+/// "Choosing the sampler": of the samplers within 2× the real motion's jitter, the one that
+/// meets the most of the training issue's bars; DDIM-10 moves a calm voice's body faster than
+/// any real clip, DDIM-50 and DDPM-1000 leave its hands slower than any).
+pub const DEFAULT_DDIM_STEPS: usize = 20;
 
 /// Most motion samples one [`generate`] call draws (the batch is held in memory at once, twice
 /// for classifier-free guidance); more is an [`Error::InvalidArgument`] before anything is
