@@ -42,13 +42,30 @@ impl Fx {
 }
 
 fn setup() -> (Mdm, Fx) {
+    setup_with(false)
+}
+
+/// The tiny model and the denoiser fixture; `band`: the model with the fixture's
+/// `band.window` as its `attn_window`.
+fn setup_with(band: bool) -> (Mdm, Fx) {
     let model = WeightsFile::open(fixtures_dir().join("model_tiny.safetensors")).expect("model_tiny fixture");
-    let cfg = ModelConfig::from_weights(&model).expect("config");
-    let mdm = Mdm::load(&model.root().pp("denoiser"), &cfg.denoiser).expect("load denoiser");
+    let mut cfg = ModelConfig::from_weights(&model).expect("config");
     let fx = Fx {
         file: WeightsFile::open(fixtures_dir().join("denoiser.safetensors")).expect("denoiser fixture"),
     };
+    if band {
+        cfg.denoiser.attn_window = fx.file.root().get_i64("band.window").expect("band.window")[[0]] as usize;
+    }
+    let mdm = Mdm::load(&model.root().pp("denoiser"), &cfg.denoiser).expect("load denoiser");
     (mdm, fx)
+}
+
+/// `x_t`, `t`, `prosody` and the null (zero) prosody vector of the fixture.
+fn inputs(fx: &Fx) -> (Array2<f32>, usize, Array1<f32>, Array1<f32>) {
+    let prosody = fx.a1("prosody");
+    let null = Array1::<f32>::zeros(prosody.len());
+    let t = fx.file.root().get_i64("t").expect("t")[[0]] as usize;
+    (fx.a2("x_t"), t, prosody, null)
 }
 
 fn rel(name: &str, actual: &[f32], expected: &[f32], shape: &[usize]) {
@@ -105,8 +122,7 @@ fn pe_table_matches_pytorch() {
 /// Cond and null in one batched call (as the CFG sampler does) vs `{prefix}cond.x0` and
 /// `{prefix}null.x0`, then CFG 2.5 vs `{prefix}cfg.x0`.
 fn batched_and_cfg(mdm: &Mdm, fx: &Fx, t: usize, prefix: &str) {
-    let (x_t, prosody) = (fx.a2("x_t"), fx.a1("prosody"));
-    let null = Array1::<f32>::zeros(prosody.len());
+    let (x_t, _, prosody, null) = inputs(fx);
     let n = x_t.nrows();
     let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
     let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
@@ -127,10 +143,7 @@ fn batched_and_cfg(mdm: &Mdm, fx: &Fx, t: usize, prefix: &str) {
 #[test]
 fn denoiser_cond_null_and_cfg_match_pytorch() {
     let (mdm, fx) = setup();
-    let x_t = fx.a2("x_t");
-    let t = fx.file.root().get_i64("t").expect("t")[[0]] as usize;
-    let prosody = fx.a1("prosody");
-    let null = Array1::<f32>::zeros(prosody.len());
+    let (x_t, t, prosody, null) = inputs(&fx);
     let (n, d) = (x_t.nrows(), mdm.cfg.latent_dim);
 
     for (name, e) in [("cond", &prosody), ("null", &null)] {
@@ -174,15 +187,8 @@ fn denoiser_cond_null_and_cfg_match_pytorch() {
 /// far from the full-attention one, so a mask that is ignored fails.
 #[test]
 fn banded_denoiser_matches_pytorch() {
-    let (_, fx) = setup();
-    let model = WeightsFile::open(fixtures_dir().join("model_tiny.safetensors")).expect("model_tiny fixture");
-    let mut cfg = ModelConfig::from_weights(&model).expect("config");
-    cfg.denoiser.attn_window = fx.file.root().get_i64("band.window").expect("band.window")[[0]] as usize;
-    let mdm = Mdm::load(&model.root().pp("denoiser"), &cfg.denoiser).expect("load denoiser");
-    let x_t = fx.a2("x_t");
-    let t = fx.file.root().get_i64("t").expect("t")[[0]] as usize;
-    let prosody = fx.a1("prosody");
-    let null = Array1::<f32>::zeros(prosody.len());
+    let (mdm, fx) = setup_with(true);
+    let (x_t, t, prosody, null) = inputs(&fx);
     let (n, d) = (x_t.nrows(), mdm.cfg.latent_dim);
     for (name, e) in [("cond", &prosody), ("null", &null)] {
         let tr = mdm.forward_traced(x_t.view(), t, e.view()).expect("forward");
