@@ -116,7 +116,7 @@ def test_band_mask_and_locality():
 
 def test_attn_window_in_config_json():
     """Omitted from the JSON at 0 (earlier files keep their bytes), written and read back
-    otherwise; negative windows are rejected."""
+    otherwise; negative windows and windows past max_len are rejected."""
     from s2m_export.config import ModelConfig
 
     cfg = preset("tiny")
@@ -126,10 +126,11 @@ def test_attn_window_in_config_json():
     j = cfg.to_json_dict()
     assert j["denoiser"]["attn_window"] == 8
     assert ModelConfig.from_json_dict(j).denoiser.attn_window == 8
-    j["denoiser"]["attn_window"] = -1
-    try:
-        ModelConfig.from_json_dict(j)
-    except ValueError as e:
-        assert "attn_window" in str(e)
-    else:
-        raise AssertionError("a negative attn_window was accepted")
+    for bad in (-1, j["denoiser"]["max_len"] + 1):
+        j["denoiser"]["attn_window"] = bad
+        try:
+            ModelConfig.from_json_dict(j)
+        except ValueError as e:
+            assert "attn_window" in str(e)
+        else:
+            raise AssertionError(f"attn_window {bad} was accepted")

@@ -527,6 +527,14 @@ impl DenoiserConfig {
                 self.layer_norm_eps
             )));
         }
+        // A band as wide as the longest sequence is full attention; a wider one would only
+        // overflow the GPU kernel's u32 parameter (max_len ≤ MAX_PE_ROWS bounds this one).
+        if self.attn_window > self.max_len {
+            return Err(bad(format!(
+                "denoiser.attn_window = {} exceeds max_len = {} (0 means full attention)",
+                self.attn_window, self.max_len
+            )));
+        }
         Ok(())
     }
 }
@@ -733,6 +741,11 @@ pub(crate) mod tests {
             .expect_err("negative")
             .to_string();
         assert!(e.contains("not a valid v1 config") && e.contains("-1"), "{e}");
+        c["denoiser"]["attn_window"] = (1u64 << 32).into(); // would wrap to 0 as a u32
+        let e = ModelConfig::from_metadata(&meta(&c, "1"))
+            .expect_err("wide")
+            .to_string();
+        assert!(e.contains("denoiser.attn_window = 4294967296 exceeds max_len"), "{e}");
     }
 
     #[test]

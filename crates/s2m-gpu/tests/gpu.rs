@@ -391,7 +391,8 @@ fn attention_matches_cpu_for_ragged_lengths() {
     // (seqs, len, heads, head_dim, attn_window): lengths below, at and above the 64-key chunk
     // (the resident kernel), and two above ATTENTION_MAX_RESIDENT = 2048 (the online kernel: a
     // partial last chunk, and an exact multiple of 64); each with full attention and banded
-    // (windows below a chunk, so the online kernel meets chunks whose only key would be cut)
+    // (windows narrower than a 64-key chunk, so the online kernel meets chunks whose keys are
+    // all cut)
     for &(seqs, len, heads, hd) in &[
         (1, 1, 1, 4),
         (2, 7, 2, 16),

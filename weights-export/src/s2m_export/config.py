@@ -158,8 +158,9 @@ class ModelConfig:
             raise ValueError(
                 f"prosody_encoder.embed_dim {e.embed_dim} != denoiser.prosody_dim {d.prosody_dim}"
             )
-        if d.attn_window < 0:
-            raise ValueError(f"denoiser.attn_window {d.attn_window} must be >= 0")
+        if not 0 <= d.attn_window <= d.max_len:
+            raise ValueError(f"denoiser.attn_window {d.attn_window} must be in 0..max_len "
+                             f"({d.max_len}; 0 means full attention)")
         if d.latent_dim % d.num_heads != 0:
             raise ValueError(f"latent_dim {d.latent_dim} not divisible by num_heads {d.num_heads}")
         if d.motion_dim != self.motion.dim:

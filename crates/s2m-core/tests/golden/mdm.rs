@@ -121,8 +121,8 @@ fn pe_table_matches_pytorch() {
 
 /// Cond and null in one batched call (as the CFG sampler does) vs `{prefix}cond.x0` and
 /// `{prefix}null.x0`, then CFG 2.5 vs `{prefix}cfg.x0`.
-fn batched_and_cfg(mdm: &Mdm, fx: &Fx, t: usize, prefix: &str) {
-    let (x_t, _, prosody, null) = inputs(fx);
+fn batched_and_cfg(mdm: &Mdm, fx: &Fx, prefix: &str) {
+    let (x_t, t, prosody, null) = inputs(fx);
     let n = x_t.nrows();
     let xb: Array3<f32> = stack(Axis(0), &[x_t.view(), x_t.view()]).expect("stack");
     let pb: Array2<f32> = stack(Axis(0), &[prosody.view(), null.view()]).expect("stack");
@@ -177,7 +177,7 @@ fn denoiser_cond_null_and_cfg_match_pytorch() {
     let tr = mdm.forward_traced(x_t.view(), t, null.view()).expect("forward");
     assert_eq!(tr.token, &mdm.embed_prosody.bias + &tr.time_emb);
 
-    batched_and_cfg(&mdm, &fx, t, "");
+    batched_and_cfg(&mdm, &fx, "");
 }
 
 /// `band.*`: the same weights with banded self-attention (`attn_window` = `band.window`, ours,
@@ -206,7 +206,7 @@ fn banded_denoiser_matches_pytorch() {
             "band.{name}.x0 is only {apart:.2e} (rel L2) from full attention"
         );
     }
-    batched_and_cfg(&mdm, &fx, t, "band.");
+    batched_and_cfg(&mdm, &fx, "band.");
 }
 
 #[test]
