@@ -8,10 +8,14 @@
 # frames within ±8 and to the condition token) from the second stage's weights.
 # Every stage trains without the attention weights' dropout (`--attn-dropout 0`: 0.26 s a step
 # instead of 0.39 s; the other dropouts stay at 0.05) and without conan's two 2 s near-still
-# fragments (`--min-clip-frames 90`). Stage 2 stops early if the 90-minute mark, less what
-# stage 3 needs (STAGE3_MINUTES, default 14), comes first (`--max-minutes`, from what the
-# earlier stages took). Then scripts/evaluate-demo.sh evaluates it and installs it as
-# assets/models/s2m-demo.safetensors.
+# fragments (`--min-clip-frames 90`). Every stage has a time budget (`--max-minutes`, from
+# what the earlier stages took) so that the whole run ends within 90 minutes on any 2-core
+# machine: stage 1 stops early if the 88-minute mark, less stage 3's share (STAGE3_MINUTES,
+# default 14) and a minimum for stage 2 (STAGE2_MINUTES, default 10), comes first; stage 2 at
+# the 88-minute mark less stage 3's share; stage 3 at the 87-minute mark (its data
+# preparation and export, about a minute, come on top). On a machine as fast as the one the bundled model was
+# trained on, no budget is reached and the steps are the ones above. Then
+# scripts/evaluate-demo.sh evaluates it and installs it as assets/models/s2m-demo.safetensors.
 # Run after scripts/test.sh has made .venv. Finished stages are skipped (delete runs/demo to
 # start over).
 set -euo pipefail
@@ -24,6 +28,9 @@ command -v espeak-ng >/dev/null || { echo "espeak-ng missing: apt-get install es
 mkdir -p "$RUN"
 T0=$(date +%s)
 COMMON=(--talkshow "$DATA" --preset cpu-demo --attn-dropout 0 --min-clip-frames 90 --threads 2)
+# Whole minutes from now to the MARK-minute mark of this run, at least 1 (0 means no limit).
+minutes_to() { local left=$(( $1 * 60 - ($(date +%s) - T0) )); echo $(( left / 60 < 1 ? 1 : left / 60 )); }
+S3=${STAGE3_MINUTES:-14}
 if [ ! -f "$RUN/encoder.pt" ]; then
   $PY -m s2m_export pretrain-encoder --talkshow "$DATA" --espeak 1200 --steps 600 --batch 32 \
       --lr 2e-3 --seed 0 --threads 2 -o "$RUN/encoder.pt"
@@ -32,19 +39,19 @@ if [ ! -f "$RUN/stage1/model.safetensors" ]; then
   resume=()
   [ ! -f "$RUN/stage1/checkpoint.pt" ] || resume=(--resume "$RUN/stage1/checkpoint.pt")
   $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/encoder.pt" --steps 9000 \
+      --max-minutes "$(minutes_to $(( 88 - S3 - ${STAGE2_MINUTES:-10} )))" \
       --out "$RUN/stage1" "${resume[@]}"
 fi
 # Stage 2: the stage-1 model trained further at a lower learning rate, in what is left of the
-# 90 minutes (1.5 minutes kept for its data preparation and export, and stage 3's share).
+# 90 minutes less stage 3's share.
 if [ ! -f "$RUN/stage2/model.safetensors" ]; then
-  left=$(( (88 - ${STAGE3_MINUTES:-14}) * 60 - ($(date +%s) - T0) ))
-  minutes=$(( left / 60 < 1 ? 1 : left / 60 ))  # --max-minutes 0 would mean no limit
   $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage1/model.safetensors" \
       --init "$RUN/stage1/model.safetensors" --lr 3e-4 --steps "${CONT_STEPS:-6280}" \
-      --max-minutes "$minutes" --out "$RUN/stage2"
+      --max-minutes "$(minutes_to $(( 88 - S3 )))" --out "$RUN/stage2"
 fi
 # Stage 3: banded self-attention (±8 frames), fine-tuned from stage 2 (the parameters are the
 # same; only the mask is new).
 $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage2/model.safetensors" \
-    --init "$RUN/stage2/model.safetensors" --attn-window 8 --lr 1e-3 --steps 1500 --out "$RUN"
+    --init "$RUN/stage2/model.safetensors" --attn-window 8 --lr 1e-3 --steps 1500 \
+    --max-minutes "$(minutes_to 87)" --out "$RUN"
 echo "train-demo: $(( ($(date +%s) - T0) / 60 )) min"
