@@ -8,13 +8,14 @@
 # frames within ±8 and to the condition token) from the second stage's weights.
 # Every stage trains without the attention weights' dropout (`--attn-dropout 0`: 0.26 s a step
 # instead of 0.39 s; the other dropouts stay at 0.05) and without conan's two 2 s near-still
-# fragments (`--min-clip-frames 90`). Every stage has a time budget (`--max-minutes`, from
-# what the earlier stages took) so that the whole run ends within 90 minutes on any 2-core
-# machine: stage 1 stops early if the 88-minute mark, less stage 3's share (STAGE3_MINUTES,
-# default 14) and a minimum for stage 2 (STAGE2_MINUTES, default 10), comes first; stage 2 at
-# the 88-minute mark less stage 3's share; stage 3 at the 87-minute mark (its data
-# preparation and export, about a minute, come on top). On a machine as fast as the one the bundled model was
-# trained on, no budget is reached and the steps are the ones above. Then
+# fragments (`--min-clip-frames 90`). Each denoiser stage has a time budget (`--max-minutes`,
+# from what the earlier stages took), so that a slower 2-core machine trains fewer steps
+# instead of running past 90 minutes: stage 1 stops early if the 88-minute mark, less stage
+# 3's share (STAGE3_MINUTES, default 14) and a minimum for stage 2 (STAGE2_MINUTES, default
+# 10), comes first; stage 2 at the 88-minute mark less stage 3's share; stage 3 at the
+# 87-minute mark (its data preparation and export, about a minute, come on top). The encoder
+# pretraining has no budget (9-13 minutes measured). On a machine as fast as the one the
+# bundled model was trained on, no budget is reached and the steps are the ones above. Then
 # scripts/evaluate-demo.sh evaluates it and installs it as assets/models/s2m-demo.safetensors.
 # Run after scripts/test.sh has made .venv. Finished stages are skipped (delete runs/demo to
 # start over).
