@@ -590,6 +590,28 @@ def test_espeak_corpus_is_seeded():
     assert [u for u, _ in espeak.corpus(1, seed=4)] != [a[0][0]]
 
 
+def test_matched_utterance_maps_quantiles_to_settings():
+    """Quantile 0 gives the bottom of each espeak setting range, 1 the top (jitter 0); pace
+    raises the rate and shortens the word gaps; the evaluation's voices are never drawn; the
+    text fills the span at that rate."""
+    rng = np.random.default_rng(0)
+    lo = espeak.matched_utterance(rng, 0.0, 0.0, 0.0, 4.0, jitter=0.0)
+    hi = espeak.matched_utterance(rng, 1.0, 1.0, 1.0, 4.0, jitter=0.0)
+    assert (lo.pitch, lo.amplitude, lo.rate, lo.gap) == (espeak.PITCH[0], espeak.AMPLITUDE[0],
+                                                         espeak.RATE[0], espeak.GAP_MAX)
+    assert (hi.pitch, hi.amplitude, hi.rate, hi.gap) == (espeak.PITCH[1], espeak.AMPLITUDE[1],
+                                                         espeak.RATE[1], 0)
+    mid = espeak.matched_utterance(rng, 0.5, 0.25, 0.75, 4.0, jitter=0.0)
+    assert (mid.pitch, mid.amplitude, mid.rate) == (50, 72, 225)
+    # 4 s at 270 wpm is 18 words; the text has 1.3x that plus 2
+    assert len(hi.text.split()) == int(np.ceil(1.3 * 4.0 * 270 / 60)) + 2
+    draws = [espeak.matched_utterance(rng, 0.5, 0.5, 0.5, 2.0) for _ in range(400)]
+    assert not {u.voice for u in draws} & set(espeak.EVAL_VOICES)
+    assert len({u.voice for u in draws}) > 50  # 125 voices to draw from
+    # jitter 0.1 keeps a quantile within 0.1 of where it was: pitch 50 +- 9
+    assert all(41 <= u.pitch <= 59 for u in draws)
+
+
 def test_espeak_missing_is_a_data_error(monkeypatch):
     monkeypatch.setattr(espeak.shutil, "which", lambda name: None)
     with pytest.raises(DataError, match="espeak-ng"):

@@ -27,7 +27,7 @@ from s2m_export.ecapa_tdnn import ECAPA_TDNN
 from s2m_export.mdm import MDM, guided
 from s2m_export.train import denoiser as dn
 
-from conftest import ROOT, need
+from conftest import ROOT, need, need_espeak
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 FPS, SR = 30, 16000
@@ -561,6 +561,47 @@ def test_gain_embeddings_per_window():
         want = dn.embed(enc, gm, gs, np.clip(a * 10 ** (g / 20), -1, 1))
         torch.testing.assert_close(es[1, k], want, rtol=0, atol=1e-6)
     assert not torch.allclose(es[1, 0], es[1, 2])  # the encoder hears the gain
+
+
+def test_prosody_quantiles_rank_within_speaker():
+    """Quantiles by rank within each speaker: a higher tone ranks higher in F0, a louder one in
+    loudness, less silence higher in pace; a speaker with one span gets 0.5."""
+    t = np.arange(SR) / SR
+
+    def tone(hz, amp, silent_frac=0.0):
+        a = (amp * np.sin(2 * np.pi * hz * t)).astype(np.float32)
+        a[: int(silent_frac * SR)] = 0.0
+        return a
+
+    spans = [tone(120, 0.1, 0.5), tone(200, 0.4, 0.0), tone(160, 0.02, 0.25), tone(150, 0.2)]
+    q = dn.prosody_quantiles(spans, ["a", "a", "a", "b"])
+    np.testing.assert_array_equal(q[:3, 0], [0.0, 1.0, 0.5])  # F0 120 < 160 < 200 Hz
+    np.testing.assert_array_equal(q[:3, 1], [0.5, 1.0, 0.0])  # loudness 0.02 < 0.1 < 0.4
+    np.testing.assert_array_equal(q[:3, 2], [0.0, 1.0, 0.5])  # silence 50% > 25% > 0%
+    np.testing.assert_array_equal(q[3], [0.5, 0.5, 0.5])
+
+
+def test_synth_voices_add_matched_espeak_vectors():
+    """`--synth-voices K`: each window carries 1 + K prosody vectors, the first of its own
+    audio (unchanged), then of K espeak-ng stand-ins as long as the window's audio; the motion
+    is stored once per window; the same seed gives the same vectors."""
+    need_espeak()
+    clips, enc, gm, gs = _one_clip_and_tiny_encoder(64, seed=4)
+    tc = dn.TrainConfig(lengths="32", stride=16, synth_voices=2)
+    plain = dn.prepare(clips, enc, gm, gs, dataclasses.replace(tc, synth_voices=0),
+                       log=lambda *_: None)
+    p = dn.prepare(clips, enc, gm, gs, tc, log=lambda *_: None)
+    xs, es = p.buckets[32]
+    assert xs.shape[0] == es.shape[0] == len(win.windows(clips, 32, 16)) and es.shape[1] == 3
+    torch.testing.assert_close(xs, plain.buckets[32][0], rtol=0, atol=0)
+    torch.testing.assert_close(es[:, 0], plain.buckets[32][1][:, 0], rtol=0, atol=0)
+    assert not torch.allclose(es[:, 1], es[:, 0]) and not torch.allclose(es[:, 1], es[:, 2])
+    again = dn.prepare(clips, enc, gm, gs, tc, log=lambda *_: None)
+    torch.testing.assert_close(again.buckets[32][1], es, rtol=0, atol=0)
+    rng = np.random.default_rng(0)
+    spans = [clips[0].audio_span(0, 32)]
+    (row,) = dn.synthetic_spans(spans, ["a"], 2, rng)
+    assert [len(s) for s in row] == [len(spans[0])] * 2 and all(np.abs(s).max() > 0 for s in row)
 
 
 def test_learning_rate_schedules():

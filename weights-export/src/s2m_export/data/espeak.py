@@ -23,6 +23,11 @@ LANGS = ["en-us", "en-gb", "en-gb-scotland", "en-gb-x-rp", "en-029", "en-us-nyc"
          "en-gb-x-gbclan", "en-gb-x-gbcwmd"]
 VARIANTS = ["m1", "m2", "m3", "m4", "m5", "m6", "m7", "f1", "f2", "f3", "f4", "f5",
             "croak", "klatt", "klatt2", "whisper"]
+# The voices `evaluate` renders its unseen calm and excited speech in: the denoiser's training
+# never uses them (`matched_utterance`), so that speech stays unheard.
+EVAL_VOICES = ["en-us+m3", "en-gb+f2", "en-us-nyc+m7"]
+# espeak-ng setting ranges the quantiles of `matched_utterance` map onto (as random_utterance).
+RATE, PITCH, AMPLITUDE, GAP_MAX = (90, 270), (5, 95), (30, 200), 8
 
 _WORDS = """
 the a this that we you they people time year way day thing man world life hand part child eye
@@ -82,6 +87,30 @@ def random_utterance(rng: np.random.Generator) -> Utterance:
         pitch=int(rng.integers(5, 95)),
         amplitude=int(rng.integers(30, 200)),
         gap=int(rng.choice([0, 0, 0, 1, 2, 4, 8, 15])),
+    )
+
+
+def matched_utterance(rng: np.random.Generator, q_pitch: float, q_loud: float, q_pace: float,
+                      seconds: float, jitter: float = 0.1) -> Utterance:
+    """A synthetic stand-in for a span of real speech whose prosody sits at the given
+    within-speaker quantiles (0..1): its F0 (-> espeak pitch), its loudness (-> amplitude) and
+    its pace (-> rate up, word gaps down), each moved by U(-jitter, jitter), in a random voice
+    other than EVAL_VOICES, with enough random words to fill `seconds` at that rate."""
+    def q(x: float) -> float:
+        return float(np.clip(x + rng.uniform(-jitter, jitter), 0.0, 1.0))
+
+    qp, ql, qr = q(q_pitch), q(q_loud), q(q_pace)
+    while True:
+        lang, variant = str(rng.choice(LANGS)), str(rng.choice(VARIANTS))
+        if f"{lang}+{variant}" not in EVAL_VOICES:
+            break
+    rate = int(round(RATE[0] + qr * (RATE[1] - RATE[0])))
+    return Utterance(
+        text=sentence(rng, max(3, int(np.ceil(1.3 * seconds * rate / 60)) + 2)),
+        lang=lang, variant=variant, rate=rate,
+        pitch=int(round(PITCH[0] + qp * (PITCH[1] - PITCH[0]))),
+        amplitude=int(round(AMPLITUDE[0] + ql * (AMPLITUDE[1] - AMPLITUDE[0]))),
+        gap=int(round(GAP_MAX * (1.0 - qr))),
     )
 
 

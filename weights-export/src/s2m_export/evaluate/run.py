@@ -46,7 +46,7 @@ SENTENCES = [
     "Listen to me, this is the most important thing I will tell you all week.",
     "We walked along the river and talked about music, science and the history of the city.",
 ]
-VOICES = ["en-us+m3", "en-gb+f2", "en-us-nyc+m7"]  # voices the denoiser never heard
+VOICES = espeak.EVAL_VOICES  # voices the denoiser never heard
 UNSEEN_FRAMES = 240  # 8 s of each rendition (the calm one is cut, the excited one covers more text)
 STYLES = {  # espeak-ng settings: (rate wpm, pitch 0-99, amplitude 0-200)
     "calm": (120, 30, 50),

@@ -29,6 +29,11 @@ export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of 
   [0, T), for more low-noise examples.
   Both were tried on the demo data and are off in every preset (weights-export/README.md "The
   demo model", "Tried and not adopted").
+- `--synth-voices K`: each window also gets K prosody vectors of espeak-ng stand-ins
+  (`synthetic_spans`): random words in a random voice (never one `evaluate` uses), with pitch,
+  loudness and pace at the window's within-speaker quantiles of measured F0, loudness and pace
+  (`prosody_quantiles`), so synthetic voices of every style lie inside the training
+  conditions. Tried on the demo model, off in every preset (the same README section).
 - `--aug-scale`, `--aug-offset`, `--aug-splice`: on-the-fly augmentation of every batch
   (`augment`: amplitude, posture offset and drift, splices of two windows), so there is no
   finite set of windows to memorise. Tried on the demo model, off in every preset (the same
@@ -55,6 +60,7 @@ from .. import audio as audio_io
 from ..audio import SAMPLE_RATE
 from ..config import DenoiserConfig, ModelConfig, preset
 from ..data.clip import Clip
+from ..data import espeak, features
 from ..data import windows as win
 from ..diffusion import Schedule, q_sample
 from ..mdm import MDM
@@ -108,6 +114,7 @@ class TrainConfig:
     aug_offset: float = 0.0  # std (normalised units) of a random per-value offset and drift
     aug_splice: float = 0.0  # probability that a window is spliced with another of its batch
     cond_noise: float = 0.0  # std of the noise added to each prosody vector (then renormalised)
+    synth_voices: int = 0  # prosody-matched espeak-ng stand-ins per window (extra vectors)
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -147,8 +154,9 @@ def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> Denoi
 @dataclass
 class Prepared:
     """Everything the loop needs, computed once: per bucket the normalised windows
-    [n, L, 129] and their frozen-encoder embeddings [n, K, E] (K = 1 + the `--gain` count:
-    the audio as recorded, then at each gain)."""
+    [n, L, 129] and their frozen-encoder embeddings [n, K, E] (K = 1 + the `--gain` count +
+    `--synth-voices`: the audio as recorded, then at each gain, then the synthetic
+    stand-ins); each sample draws one of its window's K vectors."""
 
     buckets: dict[int, tuple[torch.Tensor, torch.Tensor]]
     motion_mean: np.ndarray
@@ -205,17 +213,53 @@ def perturbed_audio(a16: np.ndarray, r: float) -> np.ndarray:
     return audio_io.resample(wav, src_rate, SAMPLE_RATE).numpy()
 
 
+def prosody_quantiles(spans: list[np.ndarray], speakers: list[str]) -> np.ndarray:
+    """[n, 3] within-speaker quantiles (0..1, by rank) of each span's measured prosody: log-F0
+    mean, loudness (mean dB of the speech frames) and pace (voiced fraction less pause
+    fraction). A speaker with one span gets 0.5."""
+    s = np.stack([features.summary(features.energy_db(a), features.f0(a)) for a in spans])
+    names = features.SUMMARY_NAMES
+    cols = np.stack([s[:, names.index("log_f0_mean")], s[:, names.index("energy_db_mean")],
+                     s[:, names.index("voiced_frac")] - s[:, names.index("pause_frac")]], 1)
+    out = np.full(cols.shape, 0.5, dtype=np.float64)
+    spk = np.array(speakers)
+    for sp in set(speakers):
+        idx = np.flatnonzero(spk == sp)
+        if len(idx) > 1:
+            ranks = cols[idx].argsort(0).argsort(0)
+            out[idx] = ranks / (len(idx) - 1)
+    return out
+
+
+def synthetic_spans(spans: list[np.ndarray], speakers: list[str], k: int,
+                    rng: np.random.Generator) -> list[list[np.ndarray]]:
+    """`--synth-voices K`: for each real span, K espeak-ng renditions of random words whose
+    settings sit at the span's within-speaker prosody quantiles (`espeak.matched_utterance`),
+    cut or zero-padded to the span's length."""
+    q = prosody_quantiles(spans, speakers)
+    out = []
+    for a, (qp, ql, qr) in zip(spans, q):
+        row = []
+        for _ in range(k):
+            u = espeak.matched_utterance(rng, qp, ql, qr, len(a) / SAMPLE_RATE)
+            s = espeak.synthesize(u)[:len(a)]
+            row.append(np.pad(s, (0, len(a) - len(s))))
+        out.append(row)
+    return out
+
+
 def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
             tc: TrainConfig, log=print) -> Prepared:
     mean, std = win.stats(train)
     lengths = [int(x) for x in tc.lengths.split(",")]
     factors = speed_factors(tc.speed)
     gains = gains_db(tc.gain)
+    rng = np.random.default_rng(tc.seed)
     buckets = {}
     total = 0
     t0 = time.time()
     for length in lengths:
-        xs, es = [], []
+        ms, spans, speakers = [], [], []
         for r in factors:
             src_len = int(round(length * r))
             for w in win.windows(train, src_len, tc.stride):
@@ -224,15 +268,22 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
                 a = c.audio_span(w.start, src_len)
                 if r != 1.0:
                     m, a = retime(m, length), perturbed_audio(a, r)
-                e = torch.stack([embed(encoder, g_mean, g_std,
-                                       a if g == 0 else np.clip(a * 10 ** (g / 20), -1, 1))
-                                 for g in gains])
-                variants = [m, mirror(m)] if tc.mirror else [m]
-                for v in variants:
-                    xs.append((v - mean) / std)
-                    es.append(e)
-        if not xs:  # every clip is shorter than this length
+                ms.append(m)
+                spans.append(a)
+                speakers.append(c.speaker)
+        if not ms:  # every clip is shorter than this length
             continue
+        synth = synthetic_spans(spans, speakers, tc.synth_voices, rng) if tc.synth_voices \
+            else [[] for _ in spans]
+        xs, es = [], []
+        for m, a, extra in zip(ms, spans, synth):
+            e = torch.stack([embed(encoder, g_mean, g_std,
+                                   a if g == 0 else np.clip(a * 10 ** (g / 20), -1, 1))
+                             for g in gains] + [embed(encoder, g_mean, g_std, s) for s in extra])
+            variants = [m, mirror(m)] if tc.mirror else [m]
+            for v in variants:
+                xs.append((v - mean) / std)
+                es.append(e)
         buckets[length] = (torch.from_numpy(np.stack(xs)).float(), torch.stack(es).float())
         total += len(xs)
         log(f"  bucket {length:4d} frames: {len(xs)} windows ({time.time() - t0:.0f} s)")
