@@ -26,7 +26,8 @@ VARIANTS = ["m1", "m2", "m3", "m4", "m5", "m6", "m7", "f1", "f2", "f3", "f4", "f
 # The voices `evaluate` renders its unseen calm and excited speech in: the denoiser's training
 # never uses them (`matched_utterance`), so that speech stays unheard.
 EVAL_VOICES = ["en-us+m3", "en-gb+f2", "en-us-nyc+m7"]
-# espeak-ng setting ranges the quantiles of `matched_utterance` map onto (as random_utterance).
+# espeak-ng setting ranges: random_utterance draws from them (upper bounds exclusive), and
+# matched_utterance maps its quantiles 0..1 onto them.
 RATE, PITCH, AMPLITUDE, GAP_MAX = (90, 270), (5, 95), (30, 200), 8
 
 _WORDS = """
@@ -83,9 +84,9 @@ def random_utterance(rng: np.random.Generator) -> Utterance:
         text=sentence(rng, words),
         lang=str(rng.choice(LANGS)),
         variant=str(rng.choice(VARIANTS)),
-        rate=int(rng.integers(90, 270)),
-        pitch=int(rng.integers(5, 95)),
-        amplitude=int(rng.integers(30, 200)),
+        rate=int(rng.integers(*RATE)),
+        pitch=int(rng.integers(*PITCH)),
+        amplitude=int(rng.integers(*AMPLITUDE)),
         gap=int(rng.choice([0, 0, 0, 1, 2, 4, 8, 15])),
     )
 
