@@ -601,8 +601,9 @@ def test_matched_utterance_maps_quantiles_to_settings():
                                                          espeak.RATE[0], espeak.GAP_MAX)
     assert (hi.pitch, hi.amplitude, hi.rate, hi.gap) == (espeak.PITCH[1], espeak.AMPLITUDE[1],
                                                          espeak.RATE[1], 0)
-    mid = espeak.matched_utterance(rng, 0.5, 0.25, 0.75, 4.0, jitter=0.0)
-    assert (mid.pitch, mid.amplitude, mid.rate) == (50, 72, 225)
+    # linear in between (values chosen to land on whole numbers: no rounding ties)
+    mid = espeak.matched_utterance(rng, 0.5, 0.2, 0.75, 4.0, jitter=0.0)
+    assert (mid.pitch, mid.amplitude, mid.rate, mid.gap) == (50, 64, 225, 2)
     # 4 s at 270 wpm is 18 words; the text has 1.3x that plus 2
     assert len(hi.text.split()) == int(np.ceil(1.3 * 4.0 * 270 / 60)) + 2
     draws = [espeak.matched_utterance(rng, 0.5, 0.5, 0.5, 2.0) for _ in range(400)]
