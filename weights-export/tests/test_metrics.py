@@ -169,3 +169,37 @@ def test_fidelity_train_rows_leave_out_the_clips_training_left_out():
     assert f["train"] == f["validation"]
     f = fidelity_rows(model, [long, short], [long], EvalConfig(), log=lambda m: None)
     assert f["train"]["1"]["mse"] > 2 * f["validation"]["1"]["mse"], "default: every clip"
+
+
+def test_evaluate_reports_each_voice_and_takes_other_voices(tmp_path):
+    """`evaluate --voices`: the unseen calm and excited rows are the means over the voices
+    asked for, and each voice has its own row (the per-voice spread is larger than some bars'
+    margins, README "How much the voice matters"). Tiny model, real clips, 1 sample."""
+    from s2m_export.data import talkshow
+    from s2m_export.evaluate import run as R
+    from conftest import ROOT, need_espeak, need_talkshow
+
+    root = need_talkshow()
+    need_espeak()
+    clips = talkshow.load_dir(root)
+    voices = ("en-gb-scotland+m1", "en-029+f4")
+    ec = R.EvalConfig(steps=2, samples=1, ae_steps=2, voices=voices, text="Hello there, friend.")
+    res = R.evaluate(str(ROOT / "tests" / "fixtures" / "model_tiny.safetensors"), clips, ec,
+                     tmp_path, log=lambda m: None)
+    pv = res["unseen_per_voice"]
+    assert set(pv) == {"calm", "excited"} and all(tuple(pv[s]) == voices for s in pv)
+    for style in ("calm", "excited"):
+        for part in ("body", "hands"):
+            mean = np.mean([pv[style][v][part]["speed"] for v in voices])
+            # equal samples per voice: the style's row is the mean of its voices' (rel 1e-9)
+            assert res["unseen"][style][part]["speed"] == pytest.approx(mean, rel=1e-9)
+    md = (tmp_path / "metrics.md").read_text()
+    for v in voices:
+        assert f"| {v} | " in md
+    assert res["config"]["voices"] == voices
+    # --seed 1 draws the unseen inputs' noise afresh (seed 0 keeps the committed draws)
+    ec1 = R.EvalConfig(**{**ec.__dict__, "seed": 1})
+    res1 = R.evaluate(str(ROOT / "tests" / "fixtures" / "model_tiny.safetensors"), clips, ec1,
+                      tmp_path / "seed1", log=lambda m: None)
+    assert res1["unseen"]["calm"]["hands"]["speed"] != res["unseen"]["calm"]["hands"]["speed"]
+    assert res1["unseen"]["null"]["hands"]["speed"] != res["unseen"]["null"]["hands"]["speed"]

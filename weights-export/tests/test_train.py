@@ -299,6 +299,39 @@ def test_velocity_loss_matches_formula():
     assert float(dn.velocity_loss(p, p + torch.randn(1, 1, 129, generator=g))) < 1e-10
 
 
+def test_hand_weight_weights_the_hand_values():
+    """`--hand-weight w`: each of the 90 hand values' squared errors counts w times a body
+    value's, in both losses, normalised by the mean weight (w = 1 is the plain mean)."""
+    g = torch.Generator().manual_seed(0)
+    p = torch.randn(3, 7, 129, generator=g)
+    t = torch.randn(3, 7, 129, generator=g)
+    w = torch.ones(129)
+    w[39:] = 3.0
+    d = ((p.diff(dim=1) - t.diff(dim=1)) ** 2).double()
+    body, hands = float(d[..., :39].sum()), float(d[..., 39:].sum())
+    want = (body + 3.0 * hands) / (3 * 6 * (39 + 3.0 * 90))
+    got = float(dn.velocity_loss(p, t, w))
+    assert abs(got - want) <= 1e-6 * want  # rel 1e-6: float32 vs this float64 sum
+    # an error in the hands alone counts 3x what the same error in the body alone does
+    only_body, only_hands = t.clone(), t.clone()
+    only_body[..., :39] += torch.arange(7.0).view(1, 7, 1)
+    only_hands[..., 39:78] += torch.arange(7.0).view(1, 7, 1)
+    ratio = float(dn.velocity_loss(only_hands, t, w)) / float(dn.velocity_loss(only_body, t, w))
+    assert ratio == pytest.approx(3.0, rel=1e-5)
+    # through `losses`: the weight reaches the loss (test_losses_semantics checks w = 1)
+    model = _tiny_mdm().eval()
+    sched = diffusion.Schedule.make("")
+    x0 = torch.randn(4, 16, 129, generator=g)
+    e = torch.randn(4, 16, generator=g)
+
+    def run(hw):
+        with torch.no_grad():
+            return dn.losses(model, sched, x0, e, dn.TrainConfig(hand_weight=hw),
+                             torch.Generator().manual_seed(5))
+
+    assert not torch.equal(run(1.0)[0], run(3.0)[0])
+
+
 def _tiny_mdm(dropout: float = 0.0) -> MDM:
     d = preset("tiny").denoiser
     d.dropout = dropout

@@ -47,6 +47,9 @@ SENTENCES = [
     "We walked along the river and talked about music, science and the history of the city.",
 ]
 VOICES = espeak.EVAL_VOICES  # voices the denoiser never heard
+# The unseen inputs' noise seeds: 1000 + voice (renditions), 2000 + voice (null), 3000 (--wav),
+# each moved by this times --seed, so that --seed 0 keeps its draws and other seeds give new ones.
+UNSEEN_SEED_STRIDE = 10_000
 UNSEEN_FRAMES = 240  # 8 s of each rendition (the calm one is cut, the excited one covers more text)
 STYLES = {  # espeak-ng settings: (rate wpm, pitch 0-99, amplitude 0-200)
     "calm": (120, 30, 50),
@@ -64,6 +67,8 @@ class EvalConfig:
     seed: int = 0
     ae_steps: int = 600
     min_clip_frames: int = 0  # the training run's --min-clip-frames (fidelity's train rows)
+    voices: tuple[str, ...] = tuple(VOICES)  # the unseen renditions' espeak-ng voices
+    text: str = " ".join(SENTENCES)  # what they read
 
 
 def prosody_of(model: S2MModel, a16: np.ndarray) -> torch.Tensor:
@@ -194,23 +199,26 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     # Unseen speech: calm vs excited vs the null condition, at one length (UNSEEN_FRAMES) so
     # that length cannot stand in for style; three voices it never heard.
     style_rows: dict[str, dict] = {}
+    per_voice: dict[str, dict[str, dict]] = {style: {} for style in STYLES}
     unseen_motions: dict[str, list[np.ndarray]] = {"calm": [], "excited": [], "null": []}
     unseen_audio: list[tuple[np.ndarray, np.ndarray]] = []
     n = min(UNSEEN_FRAMES, max_frames)
-    for j, voice in enumerate(VOICES):
+    base = UNSEEN_SEED_STRIDE * ec.seed
+    for j, voice in enumerate(ec.voices):
         for style in STYLES:
-            a = render_style(style, " ".join(SENTENCES), voice)[: n * 16000 // 30]
-            s = generate(model, prosody_of(model, a), n, ec, 1000 + j)
+            a = render_style(style, ec.text, voice)[: n * 16000 // 30]
+            s = generate(model, prosody_of(model, a), n, ec, 1000 + j + base)
             unseen_motions[style] += list(s)
             unseen_audio += [(a, m) for m in s]
-        unseen_motions["null"] += list(generate(model, None, n, ec, 2000 + j))
+            per_voice[style][voice] = _mean_stats(list(s))
+        unseen_motions["null"] += list(generate(model, None, n, ec, 2000 + j + base))
     for name, ms in unseen_motions.items():
         style_rows[name] = _mean_stats(ms)
     for w in extra_wavs or []:
         a, sr = audio_io.read_wav(w)
         a = audio_io.resample_to_16k(a, sr)
         n = min(len(a) * 30 // 16000, max_frames)
-        s = generate(model, prosody_of(model, a[: n * 16000 // 30]), n, ec, 3000)
+        s = generate(model, prosody_of(model, a[: n * 16000 // 30]), n, ec, 3000 + base)
         style_rows[Path(w).name] = _mean_stats(list(s))
     log(f"  unseen speech done ({time.time() - t0:.0f} s)")
 
@@ -247,7 +255,8 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     }
     fidelity = fidelity_rows(model, train, val, ec, log)
     result = {"model": model_path, "config": ec.__dict__, "summary": summary, "validation": rows,
-              "unseen": style_rows, "real_envelope": envelope, "fidelity": fidelity,
+              "unseen": style_rows, "unseen_per_voice": per_voice, "real_envelope": envelope,
+              "fidelity": fidelity,
               "minutes": round((time.time() - t0) / 60, 1)}
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
     (out / "metrics.md").write_text(markdown(result))
@@ -297,6 +306,17 @@ def markdown(res: dict) -> str:
             g = st[p]
             lines.append(f"| {name} | {p} | {g['speed']:.3f} | {g['range']:.3f} | "
                          f"{g['jitter']:.2f} | {g['autocorr5']:.2f} |")
+    if "unseen_per_voice" in res:
+        lines += ["", "Per voice (the calm and excited rows above are these voices' means; "
+                  "speed in rad/s, range in rad):", "",
+                  "| voice | calm body / hands speed | calm hand range | excited body / hands "
+                  "speed | excited hand range |", "|---|---|---:|---|---:|"]
+        pv = res["unseen_per_voice"]
+        for voice in pv.get("calm", {}):
+            c, x = pv["calm"][voice], pv["excited"][voice]
+            lines.append(f"| {voice} | {c['body']['speed']:.3f} / {c['hands']['speed']:.3f} | "
+                         f"{c['hands']['range']:.3f} | {x['body']['speed']:.3f} / "
+                         f"{x['hands']['speed']:.3f} | {x['hands']['range']:.3f} |")
     if "fidelity" in res:
         lines += ["", f"Low-noise fidelity (first {FIDELITY_FRAMES} frames of each clip, "
                   "conditioned on its own speech):", "",
@@ -361,6 +381,10 @@ def add_parser(sub) -> None:
     e.add_argument("--min-clip-frames", type=int, default=0,
                    help="the training run's --min-clip-frames: the low-noise fidelity's train "
                         "rows leave out the clips it left out")
+    e.add_argument("--voices", default=",".join(VOICES),
+                   help="comma-separated espeak-ng voices (LANG+VARIANT) of the unseen calm "
+                        "and excited renditions (default: the three the denoiser never heard)")
+    e.add_argument("--text", default=" ".join(SENTENCES), help="what the renditions read")
     e.set_defaults(fn=_cmd)
 
 
@@ -371,7 +395,14 @@ def _cmd(a) -> int:
         torch.set_num_threads(a.threads)
     ec = EvalConfig(sampler=a.sampler, steps=a.steps, eta=a.eta, guidance=a.guidance,
                     samples=a.samples, seed=a.seed, ae_steps=a.ae_steps,
-                    min_clip_frames=a.min_clip_frames)
+                    min_clip_frames=a.min_clip_frames,
+                    voices=tuple(v for v in a.voices.split(",") if v), text=a.text)
+    bad = [v for v in ec.voices if v.count("+") != 1 or not all(v.split("+"))]
+    if not ec.voices or bad:
+        raise SystemExit(f"evaluate: --voices needs LANG+VARIANT names (e.g. en-us+m3), got "
+                         f"{a.voices!r}")
+    if not ec.text.strip():
+        raise SystemExit("evaluate: --text is empty")
     clips = load_sources(a.talkshow, a.beat2)
     import sys
 

@@ -115,6 +115,7 @@ class TrainConfig:
     aug_splice: float = 0.0  # probability that a window is spliced with another of its batch
     cond_noise: float = 0.0  # std of the noise added to each prosody vector (then renormalised)
     synth_voices: int = 0  # prosody-matched espeak-ng stand-ins per window (extra vectors)
+    hand_weight: float = 1.0  # loss weight of the hand values relative to the body's
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -330,8 +331,10 @@ def set_attn_dropout(model: MDM, p: float) -> None:
         layer.self_attn.dropout = p
 
 
-def velocity_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    return (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2).mean()
+def velocity_loss(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor | None = None
+                  ) -> torch.Tensor:
+    d = (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2)
+    return d.mean() if w is None else (d * w).mean() / w.mean()
 
 
 SPLICE_FADE = 6  # frames of the cross-fade at a splice
@@ -402,8 +405,13 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
     drop = (torch.rand(b, generator=gen) < tc.cond_drop_prob).to(dev)
     e = cond_noise(e, tc.cond_noise, gen)
     x0_hat = model(x_t, t, e, uncond=drop)
-    mse = (x0_hat - x0).pow(2).mean()
-    vel = velocity_loss(x0_hat, x0)
+    w = None
+    if tc.hand_weight != 1.0:
+        w = torch.ones(x0.shape[-1], device=dev)
+        w[39:] = tc.hand_weight
+    err = (x0_hat - x0).pow(2)
+    mse = err.mean() if w is None else (err * w).mean() / w.mean()
+    vel = velocity_loss(x0_hat, x0, w)
     return mse, vel
 
 
