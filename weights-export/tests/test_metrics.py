@@ -174,7 +174,8 @@ def test_fidelity_train_rows_leave_out_the_clips_training_left_out():
 def test_evaluate_reports_each_voice_and_takes_other_voices(tmp_path):
     """`evaluate --voices`: the unseen calm and excited rows are the means over the voices
     asked for, and each voice has its own row (the per-voice spread is larger than some bars'
-    margins, README "How much the voice matters"). Tiny model, real clips, 1 sample."""
+    margins: weights-export/README.md, "How much the voice and the draw matter"). Tiny model,
+    real clips, 1 sample."""
     from s2m_export.data import talkshow
     from s2m_export.evaluate import run as R
     from conftest import ROOT, need_espeak, need_talkshow

@@ -330,6 +330,9 @@ def test_hand_weight_weights_the_hand_values():
                              torch.Generator().manual_seed(5))
 
     assert not torch.equal(run(1.0)[0], run(3.0)[0])
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="--hand-weight"):
+            run(bad)
 
 
 def _tiny_mdm(dropout: float = 0.0) -> MDM:

@@ -407,6 +407,8 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
     x0_hat = model(x_t, t, e, uncond=drop)
     w = None
     if tc.hand_weight != 1.0:
+        if not tc.hand_weight > 0:  # NaN too
+            raise ValueError(f"--hand-weight {tc.hand_weight} must be > 0")
         w = torch.ones(x0.shape[-1], device=dev)
         w[39:] = tc.hand_weight
     err = (x0_hat - x0).pow(2)
