@@ -331,10 +331,15 @@ def set_attn_dropout(model: MDM, p: float) -> None:
         layer.self_attn.dropout = p
 
 
+def _mean(sq: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
+    """The mean of squared errors [..., F]; with per-feature weights w [F], their weighted
+    mean (normalised by the mean weight, so uniform weights give the plain mean)."""
+    return sq.mean() if w is None else (sq * w).mean() / w.mean()
+
+
 def velocity_loss(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor | None = None
                   ) -> torch.Tensor:
-    d = (torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2)
-    return d.mean() if w is None else (d * w).mean() / w.mean()
+    return _mean((torch.diff(pred, dim=1) - torch.diff(target, dim=1)).pow(2), w)
 
 
 SPLICE_FADE = 6  # frames of the cross-fade at a splice
@@ -411,8 +416,7 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
             raise ValueError(f"--hand-weight {tc.hand_weight} must be > 0")
         w = torch.ones(x0.shape[-1], device=dev)
         w[39:] = tc.hand_weight
-    err = (x0_hat - x0).pow(2)
-    mse = err.mean() if w is None else (err * w).mean() / w.mean()
+    mse = _mean((x0_hat - x0).pow(2), w)
     vel = velocity_loss(x0_hat, x0, w)
     return mse, vel
 
