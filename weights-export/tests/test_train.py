@@ -487,7 +487,7 @@ def test_prepare_buckets_normalise_and_mirror():
     np.testing.assert_array_equal(p.motion_mean, mean)
     assert sorted(p.buckets) == [16, 32]  # no clip holds 64 frames: that bucket is left out
     n16 = len(win.windows(clips, 16, 8))  # 4 + 1
-    xs, es = p.buckets[16]
+    xs, es, _ = p.buckets[16]
     assert xs.shape == (2 * n16, 16, 129) and es.shape == (2 * n16, 1, cfg.embed_dim)
     assert p.n_windows == 2 * n16 + 2 * len(win.windows(clips, 32, 8))
     # window 1 of clip a starts at frame 8: itself, then its mirror, both normalised (abs 1e-6)
@@ -548,7 +548,7 @@ def test_speed_perturbation_retimes_motion_and_audio_together():
                       log=lambda *_: None)
     n20 = len(win.windows(clips, 20, 8))
     assert fast.n_windows == plain.n_windows + n20
-    xs, _ = fast.buckets[16]
+    xs, _, _ = fast.buckets[16]
     mean, std = win.stats(clips)
     want = (dn.retime(clips[0].motion[0:20], 16) - mean) / std
     np.testing.assert_allclose(xs[plain.n_windows].numpy(), want, rtol=0, atol=1e-5)
@@ -590,7 +590,7 @@ def test_gain_embeddings_per_window():
     clips, enc, gm, gs = _one_clip_and_tiny_encoder(40, seed=2)
     p = dn.prepare(clips, enc, gm, gs, dn.TrainConfig(lengths="16", stride=8, gain="-10,10"),
                    log=lambda *_: None)
-    xs, es = p.buckets[16]
+    xs, es, _ = p.buckets[16]
     assert xs.shape[0] == es.shape[0] == len(win.windows(clips, 16, 8)) and es.shape[1] == 3
     a = clips[0].audio_span(8, 16)
     for k, g in enumerate([0.0, -10.0, 10.0]):
@@ -627,7 +627,7 @@ def test_synth_voices_add_matched_espeak_vectors():
     plain = dn.prepare(clips, enc, gm, gs, dataclasses.replace(tc, synth_voices=0),
                        log=lambda *_: None)
     p = dn.prepare(clips, enc, gm, gs, tc, log=lambda *_: None)
-    xs, es = p.buckets[32]
+    xs, es, _ = p.buckets[32]
     assert xs.shape[0] == es.shape[0] == len(win.windows(clips, 32, 16)) and es.shape[1] == 3
     torch.testing.assert_close(xs, plain.buckets[32][0], rtol=0, atol=0)
     torch.testing.assert_close(es[:, 0], plain.buckets[32][1][:, 0], rtol=0, atol=0)

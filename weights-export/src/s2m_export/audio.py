@@ -61,6 +61,22 @@ def read_wav(path: str | Path, channel: int | None = None) -> tuple[np.ndarray, 
     return np.ascontiguousarray(mono, dtype=np.float32), rate
 
 
+def read_any(path: str | Path) -> tuple[np.ndarray, int]:
+    """Decode any audio file to mono float32 (channels averaged): PCM WAV through `read_wav`,
+    everything else (OGG, FLAC, float WAV) through soundfile (a training dependency)."""
+    try:
+        return read_wav(path)
+    except ValueError:
+        pass
+    import soundfile
+
+    try:
+        data, rate = soundfile.read(str(path), dtype="float32", always_2d=True)
+    except (RuntimeError, soundfile.LibsndfileError) as exc:
+        raise ValueError(f"{path}: cannot decode audio ({exc})") from exc
+    return np.ascontiguousarray(data.mean(axis=1), dtype=np.float32), int(rate)
+
+
 def write_wav(path: str | Path, samples: np.ndarray, rate: int) -> None:
     """16-bit PCM mono WAV (values clipped to [-1, 1), scaled by 32768)."""
     pcm = np.clip(np.round(np.asarray(samples, dtype=np.float64) * 32768.0), -32768, 32767)

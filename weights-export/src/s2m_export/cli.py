@@ -107,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     from .evaluate.run import add_parser as add_evaluate_parser
 
     add_evaluate_parser(sub)
+    from .evaluate.timing import add_parser as add_timing_parser
+
+    add_timing_parser(sub)
     from .evaluate.run import add_compare_parser
 
     add_compare_parser(sub)

@@ -104,6 +104,31 @@ class DenoiserConfig:
     # frame. 0: full attention, as MDM (and omitted from the config JSON, so files without it
     # keep their bytes).
     attn_window: int = 0
+    # Frame-level speech conditioning (ours, not MDM's): the speech features of each motion
+    # frame (`frame_features`, computed as in `frame_features.py`), `frame_dim` values a frame,
+    # go through `embed_frames` (Linear(frame_dim, d)) and are added to that frame's token.
+    # "" / 0: off, as MDM (both omitted from the config JSON, so files without it keep their
+    # bytes).
+    frame_features: str = ""
+    frame_dim: int = 0
+
+
+# The frame-feature sets (`DenoiserConfig.frame_features`): "energy" is the speech level of
+# each motion frame relative to the window's loudest, and its change; "mfa+energy" is the
+# prosody encoder's frame-level output (its `mfa` layer, channels[-1] values, averaged over the
+# fbank frames of each motion frame) followed by the two energy values.
+FRAME_FEATURE_SETS = ("energy", "mfa+energy")
+ENERGY_FEATURES = 2
+
+
+def frame_feature_dim(kind: str, mfa_channels: int) -> int:
+    if kind == "":
+        return 0
+    if kind == "energy":
+        return ENERGY_FEATURES
+    if kind == "mfa+energy":
+        return mfa_channels + ENERGY_FEATURES
+    raise ValueError(f"unknown frame_features {kind!r} (expected one of {FRAME_FEATURE_SETS})")
 
 
 @dataclass
@@ -161,6 +186,10 @@ class ModelConfig:
         if not 0 <= d.attn_window <= d.max_len:
             raise ValueError(f"denoiser.attn_window {d.attn_window} must be in 0..max_len "
                              f"({d.max_len}; 0 means full attention)")
+        want = frame_feature_dim(d.frame_features, e.channels[-1])
+        if d.frame_dim != want:
+            raise ValueError(f"denoiser.frame_dim {d.frame_dim} != {want}, the size of "
+                             f"frame_features {d.frame_features!r}")
         if d.latent_dim % d.num_heads != 0:
             raise ValueError(f"latent_dim {d.latent_dim} not divisible by num_heads {d.num_heads}")
         if d.motion_dim != self.motion.dim:
@@ -179,8 +208,9 @@ class ModelConfig:
         for k in ("metrics", "commit"):
             if not out["provenance"][k]:
                 del out["provenance"][k]
-        if not out["denoiser"]["attn_window"]:
-            del out["denoiser"]["attn_window"]
+        for k in ("attn_window", "frame_features", "frame_dim"):
+            if not out["denoiser"][k]:
+                del out["denoiser"][k]
         return out
 
     @staticmethod

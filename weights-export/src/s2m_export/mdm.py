@@ -71,6 +71,9 @@ class MDM(nn.Module):
         self.pe_dropout = nn.Dropout(cfg.dropout)
         self.embed_timestep = TimestepEmbedder(d)
         self.embed_prosody = nn.Linear(cfg.prosody_dim, d)
+        # Frame-level speech conditioning (ours): each frame's features projected to the model
+        # width and added to its token (before pe); absent when `frame_dim` is 0 (MDM).
+        self.embed_frames = nn.Linear(cfg.frame_dim, d) if cfg.frame_dim else None
         layer = nn.TransformerEncoderLayer(
             d_model=d,
             nhead=cfg.num_heads,
@@ -91,11 +94,14 @@ class MDM(nn.Module):
         prosody: Tensor,
         uncond: bool | Tensor = False,
         capture: Capture = None,
+        frames: Tensor | None = None,
     ) -> Tensor:
-        """x [B, N, motion_dim], t [B] int64 (ORIGINAL timestep indices), prosody [B, E].
+        """x [B, N, motion_dim], t [B] int64 (ORIGINAL timestep indices), prosody [B, E],
+        `frames` [B, N, frame_dim] (models with frame features only).
 
-        `uncond` zeroes the prosody vector (all samples, or a [B] bool mask), so the null
-        condition token is `embed_timestep(pe[t]) + embed_prosody.bias`.
+        `uncond` zeroes the prosody vector and the frame features together (all samples, or a
+        [B] bool mask), so the null condition token is `embed_timestep(pe[t]) +
+        embed_prosody.bias` and each null frame gets `embed_frames.bias`.
         Returns x0 [B, N, motion_dim].
         """
         b, n, f = x.shape
@@ -111,6 +117,16 @@ class MDM(nn.Module):
         time_emb = self.embed_timestep(self.pe[t])  # [B, d]
         token = time_emb + self.embed_prosody(prosody)  # [B, d]
         h = self.input_process(x)  # [B, N, d]
+        if self.embed_frames is not None:
+            if frames is None or tuple(frames.shape) != (b, n, self.cfg.frame_dim):
+                got = None if frames is None else list(frames.shape)
+                raise ValueError(f"frame features must be [B, N, {self.cfg.frame_dim}], got {got}")
+            fe = self.embed_frames(frames * keep.unsqueeze(2))
+            h = h + fe
+            if capture is not None:
+                capture["frame_emb"] = fe
+        elif frames is not None:
+            raise ValueError("this denoiser has no frame features (frame_dim 0)")
         seq = torch.cat([token.unsqueeze(1), h], dim=1).transpose(0, 1)  # [N+1, B, d]
         seq = self.pe_dropout(seq + self.pe[: n + 1].unsqueeze(1))  # cond token gets pe[0]
         if capture is not None:
@@ -143,12 +159,14 @@ def band_mask(n_tokens: int, window: int, device=None) -> Tensor | None:
     return far
 
 
-def guided(model: MDM, x: Tensor, t: Tensor, prosody: Tensor, scale: float) -> Tensor:
+def guided(model: MDM, x: Tensor, t: Tensor, prosody: Tensor, scale: float,
+           frames: Tensor | None = None) -> Tensor:
     """Classifier-free guidance as MDM's ClassifierFreeSampleModel: two separate passes,
-    `uncond + scale * (cond - uncond)`; at scale 1 the unconditional pass is skipped."""
-    cond = model(x, t, prosody, uncond=False)
+    `uncond + scale * (cond - uncond)`; at scale 1 the unconditional pass is skipped. The null
+    pass gets neither the prosody vector nor the frame features."""
+    cond = model(x, t, prosody, uncond=False, frames=frames)
     if scale == 1.0:
         return cond
-    null = model(x, t, prosody, uncond=True)
+    null = model(x, t, prosody, uncond=True, frames=frames)
     s = torch.tensor(scale, dtype=torch.float32)
     return null + s * (cond - null)

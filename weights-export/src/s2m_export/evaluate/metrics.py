@@ -143,3 +143,126 @@ def energy_speed_corr(a16: np.ndarray, m: np.ndarray) -> float:
     if s.std() == 0 or e.std() == 0:
         return float("nan")
     return float(np.corrcoef(e, s)[0, 1])
+
+
+# --- timing, snaps and prominent beats (the frame-conditioning issue) ----------------------
+
+def _moving_mean(v: np.ndarray, k: int = SMOOTH) -> np.ndarray:
+    return np.convolve(v, np.ones(k) / k, mode="valid") if len(v) >= k else v
+
+
+def frame_rms(a16: np.ndarray, frames: int) -> np.ndarray:
+    """RMS of each motion frame's own samples [n·16000//30, (n+1)·16000//30) (float64)."""
+    x = np.asarray(a16, dtype=np.float64)
+    out = np.zeros(frames)
+    for n in range(frames):
+        seg = x[n * 16000 // FPS:(n + 1) * 16000 // FPS]
+        out[n] = np.sqrt(np.mean(seg * seg)) if len(seg) else 0.0
+    return out
+
+
+def motion_speed(m: np.ndarray) -> np.ndarray:
+    """[T] norm over the 129 values of x[n] - x[n-1] (speed[0] = speed[1])."""
+    d = np.linalg.norm(np.diff(m.astype(np.float64), axis=0), axis=1)
+    return np.concatenate([d[:1], d]) if len(d) else np.zeros(len(m))
+
+
+def timing_r(a16: np.ndarray, m: np.ndarray) -> float:
+    """Pearson r between the speech's energy (RMS at 30 fps, 5-frame mean) and the motion's
+    speed (5-frame mean), frame by frame."""
+    e = _moving_mean(frame_rms(a16, m.shape[0]))
+    s = _moving_mean(motion_speed(m))
+    if e.std() == 0 or s.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(e, s)[0, 1])
+
+
+def chunk_derangement(n_chunks: int, rng: np.random.Generator) -> np.ndarray:
+    """A permutation of n_chunks (≥ 2) that leaves no chunk in place."""
+    if n_chunks < 2:
+        raise ValueError("shuffling needs at least two chunks")
+    while True:
+        p = rng.permutation(n_chunks)
+        if not (p == np.arange(n_chunks)).any():
+            return p
+
+
+def shuffle_chunks(a16: np.ndarray, rng: np.random.Generator, chunk: int = 16000) -> np.ndarray:
+    """The audio with its 1 s chunks in a random order, none left in place (a last partial
+    chunk is shuffled with the others); the same length."""
+    bounds = list(range(0, len(a16), chunk)) + [len(a16)]
+    parts = [a16[bounds[i]:bounds[i + 1]] for i in range(len(bounds) - 1)]
+    p = chunk_derangement(len(parts), rng)
+    return np.concatenate([parts[i] for i in p]).astype(np.float32)
+
+
+def snap_ratio(m: np.ndarray, half: int = 15) -> float:
+    """The worst one-frame jump (norm over the 129 values of x[n+1] - x[n]) divided by the
+    median jump over its ±`half`-frame neighbourhood (itself included)."""
+    d = np.linalg.norm(np.diff(m.astype(np.float64), axis=0), axis=1)
+    if len(d) == 0:
+        return float("nan")
+    worst = 0.0
+    for n in range(len(d)):
+        med = np.median(d[max(0, n - half):n + half + 1])
+        if med > 0:
+            worst = max(worst, d[n] / med)
+        elif d[n] > 0:
+            return float("inf")
+    return float(worst)
+
+
+# Prominent beats: speech beats are peaks of the 5-frame-mean speech level (dB) that stand at
+# least SPEECH_BEAT_DB above their surroundings (stressed syllables); motion beats are peaks of
+# the smoothed whole-body speed that stand at least MOTION_BEAT_PROMINENCE × the clip's median
+# speed above theirs (gesture strokes). Chosen on the real clips against chunk-shuffled speech
+# (weights-export/RESULTS.md, "Beat alignment"): every local minimum of the speed (`beat_align`)
+# scores real motion about as high as shuffled audio; these do not.
+SPEECH_BEAT_DB = 3.0
+MOTION_BEAT_PROMINENCE = 1.0
+
+
+def prominent_minima(s: np.ndarray, prominence: float) -> np.ndarray:
+    """Indices of local minima of s whose prominence (the lower of the highest points on each
+    side before s drops below the minimum again, less the minimum) is at least `prominence`."""
+    out = []
+    for n in range(1, len(s) - 1):
+        if not (s[n] < s[n - 1] and s[n] <= s[n + 1]):
+            continue
+        left = n
+        hl = s[n]
+        while left > 0 and s[left - 1] >= s[n]:
+            left -= 1
+            hl = max(hl, s[left])
+        right = n
+        hr = s[n]
+        while right < len(s) - 1 and s[right + 1] >= s[n]:
+            right += 1
+            hr = max(hr, s[right])
+        if min(hl, hr) - s[n] >= prominence:
+            out.append(n)
+    return np.array(out, dtype=np.int64)
+
+
+def prominent_beats(m: np.ndarray) -> np.ndarray:
+    """Motion beats: prominent peaks of the smoothed whole-body speed (see above)."""
+    s = joint_speed(smooth(m)).mean(1)
+    return prominent_minima(-s, MOTION_BEAT_PROMINENCE * float(np.median(s))) + 1
+
+
+def speech_beats(a16: np.ndarray, frames: int) -> np.ndarray:
+    """Speech beats: prominent peaks of the 5-frame-mean level (dB) of each motion frame's
+    samples (see above), as motion-frame indices."""
+    level = 10 * np.log10(frame_rms(a16, frames) ** 2 + 1e-10)
+    return prominent_minima(-_moving_mean(level), SPEECH_BEAT_DB) + SMOOTH // 2
+
+
+def beat_align_prominent(a16: np.ndarray, m: np.ndarray, sigma_frames: float = 3.0) -> float:
+    """For each speech beat exp(-d²/(2σ²)), d the frames to the nearest motion beat (σ 0.1 s),
+    averaged; both beats prominent (see above). NaN without beats."""
+    on = speech_beats(a16, m.shape[0])
+    mb = prominent_beats(m)
+    if len(on) == 0 or len(mb) == 0:
+        return float("nan")
+    d = np.abs(on[:, None] - mb[None, :]).min(1)
+    return float(np.exp(-(d ** 2) / (2 * sigma_frames ** 2)).mean())

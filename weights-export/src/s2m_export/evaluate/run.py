@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from .. import audio as audio_io
+from .. import frame_features as ff
 from ..data import espeak, windows as win
 from ..data.clip import Clip
 from ..diffusion import Schedule, q_sample, sample
@@ -76,11 +77,19 @@ def prosody_of(model: S2MModel, a16: np.ndarray) -> torch.Tensor:
     return embed(model.prosody_encoder, model.gcmvn_mean, model.gcmvn_std, a16)
 
 
+def condition_of(model: S2MModel, a16: np.ndarray, frames: int
+                 ) -> tuple[torch.Tensor, np.ndarray | None]:
+    """The prosody vector and (models with frame features) the [frames, frame_dim] features of
+    a window of `frames` frames, from exactly those frames' samples of `a16`."""
+    return ff.of_audio(model, a16, frames)
+
+
 @torch.no_grad()
 def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfig,
-             seed: int) -> np.ndarray:
-    """K samples [K, frames, 129] in radians. `e=None`: the null condition (prosody zeroed,
-    i.e. the unconditional model alone)."""
+             seed: int, feats: np.ndarray | None = None) -> np.ndarray:
+    """K samples [K, frames, 129] in radians. `e=None`: the null condition (prosody and frame
+    features zeroed, i.e. the unconditional model alone). `feats` [frames, frame_dim]: the
+    window's frame features (a model with frame features needs them unless e is None)."""
     dc = model.cfg.diffusion
     sched = Schedule.make(f"ddim{ec.steps}" if ec.sampler == "ddim" else str(ec.steps),
                           steps=dc.steps, s=dc.cosine_s, max_beta=dc.max_beta)
@@ -88,16 +97,23 @@ def generate(model: S2MModel, e: torch.Tensor | None, frames: int, ec: EvalConfi
     g = torch.Generator().manual_seed(seed)
     noise = torch.randn((k, sched.num_steps + 1, frames, model.cfg.motion.dim), generator=g)
     den = model.denoiser
+    fd = model.cfg.denoiser.frame_dim
+    fr = None
+    if fd:
+        f = np.zeros((frames, fd), np.float32) if feats is None else feats
+        if e is not None and feats is None:
+            raise ValueError("a model with frame features needs the window's features")
+        fr = torch.from_numpy(np.ascontiguousarray(f)).unsqueeze(0).expand(k, -1, -1)
     if e is None:
         pros = torch.zeros(k, model.cfg.denoiser.prosody_dim)
 
         def fn(x, t):
-            return den(x, t, pros, uncond=True)
+            return den(x, t, pros, uncond=True, frames=fr)
     else:
         pros = e.unsqueeze(0).expand(k, -1)
 
         def fn(x, t):
-            return guided(den, x, t, pros, ec.guidance)
+            return guided(den, x, t, pros, ec.guidance, frames=fr)
 
     x0 = sample(fn, sched, noise, sampler=ec.sampler, eta=ec.eta)
     return (x0 * model.motion_std + model.motion_mean).numpy()
@@ -123,8 +139,9 @@ def low_noise_fidelity(model: S2MModel, clips: list[Clip], seed: int) -> dict:
             x0 = ((torch.from_numpy(real) - model.motion_mean) / model.motion_std).unsqueeze(0)
             tt = torch.tensor([t])
             x_t = q_sample(sched, x0, tt, torch.randn(x0.shape, generator=g))
-            e = prosody_of(model, c.audio_span(0, n)).unsqueeze(0)
-            hat = model.denoiser(x_t, tt, e, uncond=False)
+            e, f = condition_of(model, c.audio_span(0, n), n)
+            fr = None if f is None else torch.from_numpy(f).unsqueeze(0)
+            hat = model.denoiser(x_t, tt, e.unsqueeze(0), uncond=False, frames=fr)
             mse.append(float((hat - x0).pow(2).mean()))
             copy.append(float((x_t - x0).pow(2).mean()))
             m = (hat[0] * model.motion_std + model.motion_mean).numpy()
@@ -183,8 +200,8 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     per_input: list[np.ndarray] = []
     for i, c in enumerate(val):
         n = min(c.frames, max_frames)
-        e = prosody_of(model, c.audio_span(0, n))
-        s = generate(model, e, n, ec, ec.seed + i)
+        e, f = condition_of(model, c.audio_span(0, n), n)
+        s = generate(model, e, n, ec, ec.seed + i, f)
         per_input.append(s)
         gen_val += list(s)
         real = c.motion[:n]
@@ -207,7 +224,8 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     for j, voice in enumerate(ec.voices):
         for style in STYLES:
             a = render_style(style, ec.text, voice)[: n * 16000 // 30]
-            s = generate(model, prosody_of(model, a), n, ec, 1000 + j + base)
+            e, f = condition_of(model, a, n)
+            s = generate(model, e, n, ec, 1000 + j + base, f)
             unseen_motions[style] += list(s)
             unseen_audio += [(a, m) for m in s]
             per_voice[style][voice] = _mean_stats(list(s))
@@ -218,7 +236,8 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
         a, sr = audio_io.read_wav(w)
         a = audio_io.resample_to_16k(a, sr)
         n = min(len(a) * 30 // 16000, max_frames)
-        s = generate(model, prosody_of(model, a[: n * 16000 // 30]), n, ec, 3000 + base)
+        e, f = condition_of(model, a, n)
+        s = generate(model, e, n, ec, 3000 + base, f)
         style_rows[Path(w).name] = _mean_stats(list(s))
     log(f"  unseen speech done ({time.time() - t0:.0f} s)")
 

@@ -58,7 +58,8 @@ from torch import nn
 
 from .. import audio as audio_io
 from ..audio import SAMPLE_RATE
-from ..config import DenoiserConfig, ModelConfig, preset
+from ..config import DenoiserConfig, ModelConfig, frame_feature_dim, preset
+from .. import frame_features as ff
 from ..data.clip import Clip
 from ..data import espeak, features
 from ..data import windows as win
@@ -116,6 +117,7 @@ class TrainConfig:
     cond_noise: float = 0.0  # std of the noise added to each prosody vector (then renormalised)
     synth_voices: int = 0  # prosody-matched espeak-ng stand-ins per window (extra vectors)
     hand_weight: float = 1.0  # loss weight of the hand values relative to the body's
+    frame_features: str = ""  # frame-level speech conditioning: "", "energy", "mfa+energy"
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -137,7 +139,8 @@ PRESETS = {
 }
 
 
-def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> DenoiserConfig:
+def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int,
+                    mfa_channels: int = 0) -> DenoiserConfig:
     d = copy.deepcopy(preset(tc.model_preset).denoiser)
     for k in ("latent_dim", "num_layers", "ff_size", "num_heads"):
         v = getattr(tc, k)
@@ -148,6 +151,8 @@ def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> Denoi
     if tc.attn_window >= 0:
         d.attn_window = tc.attn_window
     d.prosody_dim = prosody_dim
+    d.frame_features = tc.frame_features
+    d.frame_dim = frame_feature_dim(tc.frame_features, mfa_channels)
     d.max_len = max(d.max_len, max_frames + 1)
     return d
 
@@ -155,11 +160,12 @@ def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int) -> Denoi
 @dataclass
 class Prepared:
     """Everything the loop needs, computed once: per bucket the normalised windows
-    [n, L, 129] and their frozen-encoder embeddings [n, K, E] (K = 1 + the `--gain` count +
+    [n, L, 129], their frozen-encoder embeddings [n, K, E] (K = 1 + the `--gain` count +
     `--synth-voices`: the audio as recorded, then at each gain, then the synthetic
-    stand-ins); each sample draws one of its window's K vectors."""
+    stand-ins; each sample draws one of its window's K vectors) and their frame features
+    [n, L, frame_dim] of the audio as recorded (frame_dim 0 without `--frame-features`)."""
 
-    buckets: dict[int, tuple[torch.Tensor, torch.Tensor]]
+    buckets: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
     motion_mean: np.ndarray
     motion_std: np.ndarray
     n_windows: int
@@ -276,16 +282,21 @@ def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: 
             continue
         synth = synthetic_spans(spans, speakers, tc.synth_voices, rng) if tc.synth_voices \
             else [[] for _ in spans]
-        xs, es = [], []
+        xs, es, fs = [], [], []
         for m, a, extra in zip(ms, spans, synth):
-            e = torch.stack([embed(encoder, g_mean, g_std,
-                                   a if g == 0 else np.clip(a * 10 ** (g / 20), -1, 1))
-                             for g in gains] + [embed(encoder, g_mean, g_std, s) for s in extra])
+            e0, mfa = ff.encode(encoder, g_mean, g_std, a)
+            e = torch.stack([e0] + [embed(encoder, g_mean, g_std, np.clip(a * 10 ** (g / 20), -1, 1))
+                                    for g in gains[1:]]
+                            + [embed(encoder, g_mean, g_std, s) for s in extra])
+            f = (ff.features(tc.frame_features, a, length, mfa) if tc.frame_features
+                 else np.zeros((length, 0), dtype=np.float32))
             variants = [m, mirror(m)] if tc.mirror else [m]
             for v in variants:
                 xs.append((v - mean) / std)
                 es.append(e)
-        buckets[length] = (torch.from_numpy(np.stack(xs)).float(), torch.stack(es).float())
+                fs.append(f)
+        buckets[length] = (torch.from_numpy(np.stack(xs)).float(), torch.stack(es).float(),
+                           torch.from_numpy(np.stack(fs)).float())
         total += len(xs)
         log(f"  bucket {length:4d} frames: {len(xs)} windows ({time.time() - t0:.0f} s)")
     if not buckets:
@@ -395,7 +406,8 @@ def cond_noise(e: torch.Tensor, sigma: float, gen: torch.Generator) -> torch.Ten
 
 
 def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
-           tc: TrainConfig, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+           tc: TrainConfig, gen: torch.Generator, frames: torch.Tensor | None = None
+           ) -> tuple[torch.Tensor, torch.Tensor]:
     x0 = augment(x0, tc, gen)
     b = x0.shape[0]
     dev = x0.device
@@ -409,7 +421,9 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
     x_t = q_sample(sched, x0, t, eps)
     drop = (torch.rand(b, generator=gen) < tc.cond_drop_prob).to(dev)
     e = cond_noise(e, tc.cond_noise, gen)
-    x0_hat = model(x_t, t, e, uncond=drop)
+    # Condition dropout drops the prosody vector and the frame features together.
+    kw = {} if frames is None else {"frames": frames}
+    x0_hat = model(x_t, t, e, uncond=drop, **kw)
     w = None
     if tc.hand_weight != 1.0:
         if not tc.hand_weight > 0:  # NaN too
@@ -434,9 +448,24 @@ def _ddp() -> tuple[int, int, torch.device]:
     return rank, world, torch.device("cpu")
 
 
+def load_init(model: MDM, init: dict, log=print) -> None:
+    """`--init` weights into `model`, strictly, except that a model with frame features may
+    start from one without: its `embed_frames` then starts at zero, so training begins from
+    exactly the other model's predictions."""
+    missing = [k for k in model.state_dict() if k not in init]
+    if model.embed_frames is not None and missing and all(k.startswith("embed_frames.") for k in missing):
+        with torch.no_grad():
+            model.embed_frames.weight.zero_()
+            model.embed_frames.bias.zero_()
+        model.load_state_dict(init, strict=False)
+        log("  --init has no frame features: embed_frames starts at zero")
+        return
+    model.load_state_dict(init)
+
+
 def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int,
           out_dir: str | Path, resume: str | Path | None = None, log=print,
-          cfg_diffusion=None, init: dict | None = None) -> dict:
+          cfg_diffusion=None, init: dict | None = None, mfa_channels: int = 0) -> dict:
     """Run the loop; returns a dict with the final EMA denoiser state, its config and the
     loss history. Rank 0 writes `out_dir/checkpoint.pt` and `out_dir/loss.png`."""
     rank, world, device = _ddp()
@@ -444,11 +473,11 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(tc.seed)
-    dcfg = denoiser_config(tc, prosody_dim, max_frames)
+    dcfg = denoiser_config(tc, prosody_dim, max_frames, mfa_channels)
     model = MDM(dcfg).to(device)
     set_attn_dropout(model, tc.attn_dropout)
     if init is not None:  # `--init`: another model's (EMA) weights; the config must match
-        model.load_state_dict(init)
+        load_init(model, init, log)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
         p.requires_grad_(False)
@@ -470,7 +499,8 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     sched = Schedule.make("", steps=dc.steps, s=dc.cosine_s, max_beta=dc.max_beta)
     gen = torch.Generator().manual_seed(tc.seed * 1000 + rank + 7919 * step)
     # The windows go to the device once; each step only indexes them.
-    buckets = {k: (x.to(device), e.to(device)) for k, (x, e) in prepared.buckets.items()}
+    buckets = {k: (x.to(device), e.to(device), f.to(device))
+               for k, (x, e, f) in prepared.buckets.items()}
     lengths = sorted(buckets)
     per_rank_tokens = max(1, tc.tokens // world)
     prog = Progress(tc.steps, "denoiser", log=log, start=step, enabled=rank == 0)
@@ -480,7 +510,7 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
     n_run = 0
     while step < tc.steps:
         length = lengths[int(torch.randint(0, len(lengths), (1,), generator=gen))]
-        xs, es = buckets[length]
+        xs, es, fs = buckets[length]
         bsz = max(1, min(len(xs), per_rank_tokens // length))
         idx = torch.randint(0, len(xs), (bsz,), generator=gen).to(device)
         x0 = xs[idx]
@@ -491,7 +521,8 @@ def train(tc: TrainConfig, prepared: Prepared, prosody_dim: int, max_frames: int
         lr = learning_rate(tc, step)
         for g in opt.param_groups:
             g["lr"] = lr
-        mse, vel = losses(net, sched, x0, e, tc, gen)
+        frames = fs[idx] if dcfg.frame_dim else None
+        mse, vel = losses(net, sched, x0, e, tc, gen, frames)
         loss = mse + tc.lambda_vel * vel
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -139,7 +139,7 @@ def cmd_train(a) -> int:
     out = Path(a.out)
     init = _init_weights(a.init, prepared) if a.init else None
     result = dn.train(tc, prepared, enc_cfg.embed_dim, max_frames, out,
-                      resume=a.resume, init=init, log=log)
+                      resume=a.resume, init=init, log=log, mfa_channels=enc_cfg.channels[-1])
     if result["rank"] != 0:
         return 0
     cfg = dn.model_config_for(tc, result["denoiser_config"], enc_cfg, max_frames)
