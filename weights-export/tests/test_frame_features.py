@@ -152,3 +152,43 @@ def test_condition_dropout_drops_both(monkeypatch):
     tc = TrainConfig(cond_drop_prob=1.0)
     losses(Spy(), sched, x0, e, tc, torch.Generator().manual_seed(0), fr)
     assert seen["uncond"].all() and seen["frames"] is fr
+
+
+def test_pos_offset_shifts_the_frames_pe_rows_only():
+    """`pos_offset` 0 is the plain forward bit for bit; offset k gives frame n pe[1 + k + n]
+    (the condition token keeps pe[0]), which is what a forward over k more leading frames
+    would see - checked on the captured input sequence."""
+    den = random_model(preset("tiny"), 4).denoiser
+    x, t, p = torch.randn(2, 6, 129), torch.tensor([9, 9]), torch.randn(2, 16)
+    with torch.no_grad():
+        assert torch.equal(den(x, t, p, pos_offset=torch.tensor([0, 0])), den(x, t, p))
+        cap, ref = {}, {}
+        den(x, t, p, pos_offset=torch.tensor([0, 3]), capture=cap)
+        den(x, t, p, capture=ref)
+    h = cap["input"]
+    assert torch.equal(h[0], ref["input"][0])
+    assert torch.equal(h[1, 0], ref["input"][1, 0])  # the token: pe[0]
+    want = ref["input"][1, 1:] - den.pe[1:7] + den.pe[4:10]
+    torch.testing.assert_close(h[1, 1:], want, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="max_len"):
+        den(x, t, p, pos_offset=torch.tensor([0, den.cfg.max_len]))
+
+
+def test_losses_draw_position_offsets_only_when_asked():
+    from s2m_export.diffusion import Schedule
+    from s2m_export.train.denoiser import TrainConfig, losses
+
+    seen = []
+
+    class Spy(torch.nn.Module):
+        def forward(self, x, t, e, uncond=False, pos_offset=None):
+            seen.append(pos_offset)
+            return x
+
+    sched = Schedule.make("", steps=1000)
+    x0, e = torch.randn(64, 8, 129), torch.randn(64, 16)
+    losses(Spy(), sched, x0, e, TrainConfig(), torch.Generator().manual_seed(0))
+    losses(Spy(), sched, x0, e, TrainConfig(pos_offset=50), torch.Generator().manual_seed(0))
+    assert seen[0] is None
+    assert seen[1].shape == (64,) and int(seen[1].min()) >= 0 and int(seen[1].max()) <= 50
+    assert len(set(seen[1].tolist())) > 10

@@ -95,6 +95,7 @@ class MDM(nn.Module):
         uncond: bool | Tensor = False,
         capture: Capture = None,
         frames: Tensor | None = None,
+        pos_offset: Tensor | None = None,
     ) -> Tensor:
         """x [B, N, motion_dim], t [B] int64 (ORIGINAL timestep indices), prosody [B, E],
         `frames` [B, N, frame_dim] (models with frame features only).
@@ -128,9 +129,18 @@ class MDM(nn.Module):
         elif frames is not None:
             raise ValueError("this denoiser has no frame features (frame_dim 0)")
         seq = torch.cat([token.unsqueeze(1), h], dim=1).transpose(0, 1)  # [N+1, B, d]
-        seq = self.pe_dropout(seq + self.pe[: n + 1].unsqueeze(1))  # cond token gets pe[0]
+        if pos_offset is None:
+            pe = self.pe[: n + 1].unsqueeze(1)  # [N+1, 1, d]; the cond token gets pe[0]
+        else:
+            if int(pos_offset.max()) + n + 1 > self.cfg.max_len or int(pos_offset.min()) < 0:
+                raise ValueError(f"pos_offset {pos_offset.tolist()} + {n} frames exceed max_len")
+            rows = torch.cat([torch.zeros(b, 1, dtype=torch.int64, device=x.device),
+                              1 + pos_offset.view(b, 1).to(x.device)
+                              + torch.arange(n, device=x.device).view(1, n)], dim=1)
+            pe = self.pe[rows].transpose(0, 1)  # [N+1, B, d]
+        seq = self.pe_dropout(seq + pe)
         if capture is not None:
-            capture["pe"] = self.pe[: n + 1]
+            capture["pe"] = pe[:, 0]
             capture["time_emb"] = time_emb
             capture["token"] = token
             capture["input"] = seq.transpose(0, 1)

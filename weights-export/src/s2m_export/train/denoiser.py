@@ -118,6 +118,7 @@ class TrainConfig:
     synth_voices: int = 0  # prosody-matched espeak-ng stand-ins per window (extra vectors)
     hand_weight: float = 1.0  # loss weight of the hand values relative to the body's
     frame_features: str = ""  # frame-level speech conditioning: "", "energy", "mfa+energy"
+    pos_offset: int = 0  # frames' pe rows start at 1 + U{0..pos_offset} (0: at 1, as MDM)
     seed: int = 0
     checkpoint_every: int = 1000
     max_minutes: float = 0.0  # stop early after this much wall time (0: no limit)
@@ -153,7 +154,7 @@ def denoiser_config(tc: TrainConfig, prosody_dim: int, max_frames: int,
     d.prosody_dim = prosody_dim
     d.frame_features = tc.frame_features
     d.frame_dim = frame_feature_dim(tc.frame_features, mfa_channels)
-    d.max_len = max(d.max_len, max_frames + 1)
+    d.max_len = max(d.max_len, max_frames + 1 + tc.pos_offset)
     return d
 
 
@@ -423,6 +424,11 @@ def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
     e = cond_noise(e, tc.cond_noise, gen)
     # Condition dropout drops the prosody vector and the frame features together.
     kw = {} if frames is None else {"frames": frames}
+    if tc.pos_offset > 0:
+        # Random absolute positions: the frame position alone must not say which training
+        # window this is (README "Snaps": the bundled model keyed its memorised windows on
+        # pe rows, and snapped at the same absolute frame whatever the input).
+        kw["pos_offset"] = torch.randint(0, tc.pos_offset + 1, (b,), generator=gen).to(dev)
     x0_hat = model(x_t, t, e, uncond=drop, **kw)
     w = None
     if tc.hand_weight != 1.0:
