@@ -204,3 +204,48 @@ def test_evaluate_reports_each_voice_and_takes_other_voices(tmp_path):
                       tmp_path / "seed1", log=lambda m: None)
     assert res1["unseen"]["calm"]["hands"]["speed"] != res["unseen"]["calm"]["hands"]["speed"]
     assert res1["unseen"]["null"]["hands"]["speed"] != res["unseen"]["null"]["hands"]["speed"]
+
+
+def test_snap_ratio_finds_an_isolated_jump():
+    """A smooth sine has no snap (ratio near 1); one value stepping by 1 rad between two frames
+    and staying there is a snap of about (step / local step) - planted at frame 150."""
+    m = _sine_motion()
+    base = M.snap_ratio(m)
+    assert base < 2.0
+    m2 = m.copy()
+    m2[150:, 60] += 1.0
+    d = np.linalg.norm(np.diff(m2, axis=0), axis=1)
+    assert M.snap_ratio(m2) == pytest.approx(d[149] / np.median(d[134:165]), rel=1e-9)
+    assert M.snap_ratio(m2) > 20
+
+
+def test_chunk_shuffle_leaves_no_chunk_in_place():
+    rng = np.random.default_rng(0)
+    a = np.repeat(np.arange(5, dtype=np.float32), 16000)[:-100]  # 5 chunks, the last partial
+    for _ in range(20):
+        s = M.shuffle_chunks(a, rng)
+        assert len(s) == len(a) and sorted(np.unique(s)) == list(range(5))
+        starts = [s[i * 16000] for i in range(4)]
+        assert all(v != i for i, v in enumerate(starts)), starts
+
+
+def test_timing_r_rewards_motion_on_the_speech():
+    """Motion whose speed follows the speech's envelope scores high; the same motion against
+    the chunk-shuffled speech scores about zero."""
+    frames = 300
+    t = np.arange(frames * 16000 // 30) / 16000
+    env = (np.sin(2 * np.pi * 0.7 * t) > 0.3).astype(np.float32)
+    a = (0.3 * env * np.sin(2 * np.pi * 200 * t)).astype(np.float32)
+    rms = M.frame_rms(a, frames)
+    m = np.zeros((frames, 129))
+    m[:, 0] = np.cumsum(rms)  # speed = the speech's level
+    assert M.timing_r(a, m) > 0.9
+    r = [M.timing_r(M.shuffle_chunks(a, np.random.default_rng(s)), m) for s in range(10)]
+    assert abs(np.mean(r)) < 0.3
+
+
+def test_prominent_minima_ignore_small_dips():
+    s = np.array([5, 4, 3, 4, 5, 4.9, 5, 4, 1, 4, 5], dtype=float)
+    assert M.prominent_minima(s, 1.5).tolist() == [2, 8]
+    assert M.prominent_minima(s, 2.5).tolist() == [8]
+    assert M.prominent_minima(s, 0.05).tolist() == [2, 5, 8]

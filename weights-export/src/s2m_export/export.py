@@ -193,3 +193,22 @@ def make_random_config(preset_name: str, seed: int, date: str, command: str) -> 
     cfg.provenance.command = command
     cfg.provenance.torch_version = torch.__version__.split("+")[0]
     return cfg
+
+
+def weights_digest(path: str | Path) -> str:
+    """sha256 of what a model file computes with: every tensor (name, dtype, shape, bytes, in
+    name order) and the config less its provenance. Stamping metrics or a command into the
+    provenance (`finalize`) leaves it unchanged, so `metrics.json` can name the weights that
+    ship (tests/test_shipped.py checks that it does)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    tensors, meta = read(path)
+    cfg = json.loads(meta.get("config", "{}"))
+    cfg.pop("provenance", None)
+    h.update(json.dumps(cfg, sort_keys=True).encode())
+    for k in sorted(tensors):
+        v = tensors[k].contiguous()
+        h.update(f"{k}|{v.dtype}|{list(v.shape)}|".encode())
+        h.update(v.view(torch.uint8).numpy().tobytes() if v.numel() else b"")
+    return h.hexdigest()

@@ -36,7 +36,7 @@ from .. import frame_features as ff
 from ..data import espeak, windows as win
 from ..data.clip import Clip
 from ..diffusion import Schedule, q_sample, sample
-from ..export import S2MModel, load
+from ..export import S2MModel, load, weights_digest
 from ..mdm import guided
 from ..train.denoiser import TrainConfig, embed, training_clips
 from . import autoencoder as aem
@@ -140,8 +140,8 @@ def low_noise_fidelity(model: S2MModel, clips: list[Clip], seed: int) -> dict:
             tt = torch.tensor([t])
             x_t = q_sample(sched, x0, tt, torch.randn(x0.shape, generator=g))
             e, f = condition_of(model, c.audio_span(0, n), n)
-            fr = None if f is None else torch.from_numpy(f).unsqueeze(0)
-            hat = model.denoiser(x_t, tt, e.unsqueeze(0), uncond=False, frames=fr)
+            kw = {} if f is None else {"frames": torch.from_numpy(f).unsqueeze(0)}
+            hat = model.denoiser(x_t, tt, e.unsqueeze(0), uncond=False, **kw)
             mse.append(float((hat - x0).pow(2).mean()))
             copy.append(float((x_t - x0).pow(2).mean()))
             m = (hat[0] * model.motion_std + model.motion_mean).numpy()
@@ -273,7 +273,8 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
         "energy_speed_r_real_shuffled": [float(np.nanmean(real_shuf)), float(np.nanstd(real_shuf))],
     }
     fidelity = fidelity_rows(model, train, val, ec, log)
-    result = {"model": model_path, "config": ec.__dict__, "summary": summary, "validation": rows,
+    result = {"model": model_path, "model_weights_sha256": weights_digest(model_path),
+              "config": ec.__dict__, "summary": summary, "validation": rows,
               "unseen": style_rows, "unseen_per_voice": per_voice, "real_envelope": envelope,
               "fidelity": fidelity,
               "minutes": round((time.time() - t0) / 60, 1)}

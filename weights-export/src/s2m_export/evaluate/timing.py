@@ -35,7 +35,7 @@ import numpy as np
 from .. import audio as audio_io
 from ..data import windows as win
 from ..data.clip import Clip
-from ..export import load
+from ..export import load, weights_digest
 from . import metrics as M
 from .run import EvalConfig, condition_of, generate
 
@@ -157,7 +157,8 @@ def long_run(model_path: str, speech: list[str], seconds: float, cli: str | None
 def markdown(res: dict) -> str:
     ec = res["config"]
     lines = [f"Sampler {ec['sampler']}-{ec['steps']}, guidance {ec['guidance']}, "
-             f"{res['seeds']} seeds per input; model sha256 `{res['model_sha256'][:16]}`.", "",
+             f"{res['seeds']} seeds per input; model weights sha256 "
+             f"`{res['model_weights_sha256'][:16]}`.", "",
              "| input | timing gap | r / r shuffled | worst snap | prominent beat align | "
              "real r | real snap | real beat align / shuffled speech |",
              "|---|---:|---|---:|---:|---:|---:|---|"]
@@ -187,8 +188,6 @@ def markdown(res: dict) -> str:
 
 def timing(model_path: str, clips: list[Clip], speech: list[str], ec: EvalConfig, seeds: int,
            out: Path, cli: str | None = None, long_seconds: float = 60.0, log=print) -> dict:
-    import hashlib
-
     t0 = time.time()
     model = load(model_path)
     inputs = inputs_of(clips, speech, model.cfg.motion.max_frames)
@@ -208,8 +207,7 @@ def timing(model_path: str, clips: list[Clip], speech: list[str], ec: EvalConfig
         "real_beat_align_prominent_shuffled_audio": float(np.nanmean(
             [r["beat_align_prominent_shuffled_audio"] for r in real.values()])),
     }
-    res = {"model": model_path,
-           "model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest(),
+    res = {"model": model_path, "model_weights_sha256": weights_digest(model_path),
            "config": ec.__dict__, "seeds": seeds, "inputs": rows, "summary": summary,
            "real": real, "long": long_run(model_path, speech, long_seconds, cli, log),
            "minutes": round((time.time() - t0) / 60, 1)}

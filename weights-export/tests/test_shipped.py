@@ -1,0 +1,92 @@
+"""The bundled model's claims are tied to the file that ships and re-checked on it.
+
+- `weights-export/results/demo/metrics.json` and `timing.json` name the weights they measured
+  (`model_weights_sha256`, `export.weights_digest`: tensors and config, not the provenance
+  that `finalize` stamps in); the shipped file must be those weights.
+- The shipped model, run through the s2m binary as a user runs it (its default sampler and
+  windows, the bundled model), on assets/hello.wav and on a validation clip's speech from
+  ../shared/data: the headline numbers stay within the bounds below, so a regression in the
+  model, the sampler or the windowing fails here.
+"""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, need, need_talkshow
+from s2m_export import audio
+from s2m_export.data import talkshow
+from s2m_export.evaluate import metrics as M
+from s2m_export.export import weights_digest
+from test_train import TIMEOUT, _cli_binary
+
+SHIPPED = ROOT / "assets" / "models" / "s2m-demo.safetensors"
+RESULTS = ROOT / "weights-export" / "results" / "demo"
+VAL_CLIP = ("conan", "115563-00_01_35-00_01_45")  # a validation clip (held out of training)
+SEEDS = (0, 1, 2)
+
+# Bounds (the frame-conditioning issue's bars, with the margins stated):
+MAX_SNAP = 8.0  # worst one-frame jump / local median, every run (real clips: <= 5.9)
+MIN_TIMING_GAP = 0.0  # the validation clip's gap (mean of the seeds) must be positive
+SPEED_RATIO = (0.25, 4.0)  # hand and body speed, generated / real, within 4x
+
+
+def test_results_name_the_shipped_weights():
+    digest = weights_digest(SHIPPED)
+    for name in ("metrics.json", "timing.json"):
+        res = json.loads((RESULTS / name).read_text())
+        assert res.get("model_weights_sha256") == digest, (
+            f"{name} measured weights {res.get('model_weights_sha256')}, the shipped file has "
+            f"{digest}: re-run scripts/evaluate-demo.sh")
+
+
+def _generate(exe, wav, out, seed) -> np.ndarray:
+    r = subprocess.run([str(exe), "generate", str(wav), "-o", str(out), "--seed", str(seed),
+                        "--device", "cpu", "--quiet"],
+                       capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    assert r.returncode == 0, r.stderr
+    return np.load(out)
+
+
+@pytest.fixture(scope="module")
+def exe():
+    found = _cli_binary()
+    need(found is not None, "no s2m binary (cargo build -p s2m-cli)", env="S2M_REQUIRE_CLI")
+    return found
+
+
+def test_shipped_model_headlines_on_a_validation_clip(exe, tmp_path):
+    root = need_talkshow()
+    clip = next(c for c in talkshow.load_dir(root) if (c.speaker, c.name) == VAL_CLIP)
+    wav = tmp_path / "val.wav"
+    audio.write_wav(wav, clip.audio, 16000)
+    gaps, snaps = [], []
+    for seed in SEEDS:
+        m = _generate(exe, wav, tmp_path / "m.npy", seed)
+        assert m.shape == (clip.frames, 129)
+        rng = np.random.default_rng(seed)
+        shuf = tmp_path / "shuffled.wav"
+        audio.write_wav(shuf, M.shuffle_chunks(clip.audio, rng), 16000)
+        ms = _generate(exe, shuf, tmp_path / "ms.npy", seed)
+        gaps.append(M.timing_r(clip.audio, m) - M.timing_r(clip.audio, ms))
+        snaps += [M.snap_ratio(m), M.snap_ratio(ms)]
+        for part in ("body", "hands"):
+            ratio = M.part_stats(m)[part]["speed"] / M.part_stats(clip.motion)[part]["speed"]
+            assert SPEED_RATIO[0] <= ratio <= SPEED_RATIO[1], f"seed {seed} {part} speed {ratio:.2f}x real"
+    assert max(snaps) <= MAX_SNAP, f"worst snap {max(snaps):.1f}x (all: {np.round(snaps, 1)})"
+    assert np.mean(gaps) > MIN_TIMING_GAP, f"timing gap {np.mean(gaps):+.3f} (seeds: {np.round(gaps, 3)})"
+
+
+def test_shipped_model_on_hello_wav(exe, tmp_path):
+    clips = [c for c in talkshow.load_dir(need_talkshow()) if c.seconds >= 5]
+    for seed in SEEDS:
+        m = _generate(exe, ROOT / "assets" / "hello.wav", tmp_path / "h.npy", seed)
+        assert M.snap_ratio(m) <= MAX_SNAP, f"seed {seed}: worst snap {M.snap_ratio(m):.1f}x"
+        for part in ("body", "hands"):
+            real = [M.part_stats(c.motion)[part]["speed"] for c in clips]
+            s = M.part_stats(m)[part]["speed"]
+            assert min(real) * SPEED_RATIO[0] <= s <= max(real) * SPEED_RATIO[1], (
+                f"seed {seed} {part} speed {s:.3f} outside 4x the real clips' {min(real):.3f}.."
+                f"{max(real):.3f}")
