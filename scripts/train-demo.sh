@@ -1,24 +1,32 @@
 #!/usr/bin/env bash
 # Train the bundled demo model from the real TalkSHOW clips in ../shared/data (README
-# "Training"), within 90 minutes on 2 cores: prosody encoder pretraining (espeak-ng + the clips'
+# "Training"), within 150 minutes on 2 cores: prosody encoder pretraining (espeak-ng + the clips'
 # speech, resemblyzer teacher; 13 min 15 s on the 2-core EPYC VM, corpus synthesis included),
-# then the denoiser with the `cpu-demo` preset in three stages: 9000 steps at lr 1e-3, then 6280
+# then the denoiser with the `cpu-demo` preset in four stages: 9000 steps at lr 1e-3, then 6280
 # more at lr 3e-4 from the first stage's exported EMA weights (`--init`, a fresh optimiser), then
 # 1500 at lr 1e-3 with banded self-attention (`--attn-window 8`: each frame attends to the
-# frames within ±8 and to the condition token) from the second stage's weights.
+# frames within ±8 and to the condition token) from the second stage's weights, then
+# (stage 4) FRAME_STEPS (default 2000) at lr 1e-3 with frame-level speech conditioning
+# (`--frame-features mfa+energy`: the prosody encoder's frame-level output and the speech level
+# of each motion frame, added to its token) and random absolute positions (`--pos-offset 300`:
+# the frames' positional-encoding rows start anywhere in 1..301, so that position is no key to
+# a memorised window), from stage 3's weights in half precision (what shipped before; its
+# embed_frames starts at zero).
 # Every stage trains without the attention weights' dropout (`--attn-dropout 0`: 0.26 s a step
 # instead of 0.39 s; the other dropouts stay at 0.05) and without conan's two 2 s near-still
 # fragments (`--min-clip-frames 90`). Each denoiser stage has a time budget (`--max-minutes`,
 # from what the earlier stages took), so that a slower 2-core machine trains fewer steps
-# instead of running past 90 minutes: stage 1 stops early if the 88-minute mark, less stage
+# instead of running past 150 minutes: stage 1 stops early if the 88-minute mark, less stage
 # 3's share (STAGE3_MINUTES, default 14) and a minimum for stage 2 (STAGE2_MINUTES, default
 # 10), comes first; stage 2 at the 88-minute mark less stage 3's share; stage 3 at the
-# 87-minute mark (its data preparation and export, about a minute, come on top). The encoder
-# pretraining has no budget (9-13 minutes measured). On a machine as fast as the one the
-# bundled model was trained on, no budget is reached and the steps are the ones above. Then
-# scripts/evaluate-demo.sh evaluates it and installs it as assets/models/s2m-demo.safetensors.
-# Run after scripts/test.sh has made .venv. Finished stages are skipped (delete runs/demo to
-# start over).
+# 87-minute mark; stage 4 at the 148-minute mark (its data preparation and export, about two
+# minutes, come on top). The encoder pretraining has no budget (9-13 minutes measured). On a
+# machine as fast as the one the bundled model was trained on, no budget is reached and the
+# steps are the ones above. Then scripts/evaluate-demo.sh evaluates it and installs it as
+# assets/models/s2m-demo.safetensors.
+# Run after scripts/test.sh has made .venv. Finished stages are skipped, and a stage that was
+# cut off (a session ends) resumes from its checkpoint (delete runs/demo to start over); the
+# budgets count from the start of each invocation.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${S2M_DATA:-../shared/data/talkshow-clips}
@@ -46,13 +54,31 @@ fi
 # Stage 2: the stage-1 model trained further at a lower learning rate, in what is left of the
 # 90 minutes less stage 3's share.
 if [ ! -f "$RUN/stage2/model.safetensors" ]; then
+  resume=()
+  [ ! -f "$RUN/stage2/checkpoint.pt" ] || resume=(--resume "$RUN/stage2/checkpoint.pt")
   $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage1/model.safetensors" \
       --init "$RUN/stage1/model.safetensors" --lr 3e-4 --steps "${CONT_STEPS:-6280}" \
-      --max-minutes "$(minutes_to $(( 88 - S3 )))" --out "$RUN/stage2"
+      --max-minutes "$(minutes_to $(( 88 - S3 )))" --out "$RUN/stage2" "${resume[@]}"
 fi
 # Stage 3: banded self-attention (±8 frames), fine-tuned from stage 2 (the parameters are the
 # same; only the mask is new).
-$PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage2/model.safetensors" \
-    --init "$RUN/stage2/model.safetensors" --attn-window 8 --lr 1e-3 --steps 1500 \
-    --max-minutes "$(minutes_to 87)" --out "$RUN"
+if [ ! -f "$RUN/stage3/model.safetensors" ]; then
+  resume=()
+  [ ! -f "$RUN/stage3/checkpoint.pt" ] || resume=(--resume "$RUN/stage3/checkpoint.pt")
+  $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage2/model.safetensors" \
+      --init "$RUN/stage2/model.safetensors" --attn-window 8 --lr 1e-3 --steps 1500 \
+      --max-minutes "$(minutes_to 87)" --out "$RUN/stage3" "${resume[@]}"
+fi
+# Stage 4: frame-level speech conditioning and random absolute positions, from stage 3 in half
+# precision (what shipped as the global-vector-only model).
+[ -f "$RUN/stage3/model-f16.safetensors" ] || \
+  $PY -m s2m_export finalize "$RUN/stage3/model.safetensors" --half -o "$RUN/stage3/model-f16.safetensors"
+if [ ! -f "$RUN/model.safetensors" ]; then
+  resume=()
+  [ ! -f "$RUN/checkpoint.pt" ] || resume=(--resume "$RUN/checkpoint.pt")
+  $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage3/model-f16.safetensors" \
+      --init "$RUN/stage3/model-f16.safetensors" --attn-window 8 --lr 1e-3 \
+      --steps "${FRAME_STEPS:-2000}" --checkpoint-every 250 --frame-features mfa+energy \
+      --pos-offset 300 --max-minutes "$(minutes_to 148)" --out "$RUN" "${resume[@]}"
+fi
 echo "train-demo: $(( ($(date +%s) - T0) / 60 )) min"

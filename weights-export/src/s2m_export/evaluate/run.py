@@ -453,6 +453,23 @@ def compare_table(named: list[tuple[str, dict]]) -> str:
         lines.append(f"| {label} | {s['FGD']:.2f} | {s['Var']:.4f} | {s['MaxV']:.4f} | "
                      f"{s['beat_align']:.3f} | {ratio['body']:.2f} | {ratio['hands']:.2f} | "
                      f"{jitter:.2f} | {ac:.2f} | {style} |")
+    timed = [(label, res["timing"]) for label, res in named if res.get("timing")]
+    if timed:
+        lines += ["", "| run | timing gap: validation mean (min) | timing gap: real speech | "
+                  "worst snap | prominent beat align | body autocorr5 |",
+                  "|---|---|---:|---:|---:|---:|"]
+        for label, t in timed:
+            s = t["summary"]
+            body_ac = float(np.mean([r["generated"]["body"]["autocorr5"]
+                                     for r in dict(named)[label]["validation"].values()]))
+            lines.append(f"| {label} | {s['timing_gap_validation']:+.3f} "
+                         f"({s['timing_gap_validation_min']:+.3f}) | {s['timing_gap_speech']:+.3f} | "
+                         f"{s['worst_snap']:.1f} | {s['beat_align_prominent']:.3f} | {body_ac:.2f} |")
+        s = timed[0][1]["summary"]
+        lines += ["", f"Real clips: timing r {s['real_r_mean']:+.3f} (mean), worst snap "
+                  f"{s['real_worst_snap']:.1f}, prominent beat align "
+                  f"{s['real_beat_align_prominent']:.3f} against "
+                  f"{s['real_beat_align_prominent_shuffled_audio']:.3f} with shuffled speech."]
     return "\n".join(lines) + "\n"
 
 
@@ -468,7 +485,10 @@ def _cmd_compare(a) -> int:
     named = []
     for spec in a.runs:
         label, _, d = spec.partition("=")
-        named.append((label, json.loads((Path(d) / "metrics.json").read_text())))
+        res = json.loads((Path(d) / "metrics.json").read_text())
+        if (Path(d) / "timing.json").is_file():
+            res["timing"] = json.loads((Path(d) / "timing.json").read_text())
+        named.append((label, res))
     t = compare_table(named)
     if a.output:
         Path(a.output).write_text(t)

@@ -132,7 +132,7 @@ def long_run(model_path: str, speech: list[str], seconds: float, cli: str | None
              ) -> dict | None:
     """Snaps of one `seconds`-long generation through the Rust binary (its default sampler
     and windowing): the speech files concatenated and repeated to that length."""
-    if not speech:
+    if not speech or seconds <= 0:
         return None
     cli = cli or os.environ.get("S2M_CLI")
     if not cli or not Path(cli).exists():
@@ -152,6 +152,41 @@ def long_run(model_path: str, speech: list[str], seconds: float, cli: str | None
         m = m[0] if m.ndim == 3 else m
     return {"seconds": seconds, "frames": int(m.shape[0]), "worst_snap": M.snap_ratio(m),
             "timing_r": M.timing_r(a, m)}
+
+
+def style_transfer(model, pairs: list[tuple[str, np.ndarray, str, np.ndarray]], ec: EvalConfig,
+                   seeds: int, log=print) -> dict:
+    """`--style`: the speech's frame features (timing) with the reference's prosody vector
+    (style). For each (speech, reference) pair: the timing gap of the transfer (the speech
+    shuffled, the reference vector kept) and the hand and body speed of the speech alone, the
+    reference alone (its own audio, cut to the speech's length) and the transfer."""
+    out = {}
+    for i, (sname, sa, rname, ra) in enumerate(pairs):
+        n = min(len(sa) * 30 // 16000, len(ra) * 30 // 16000, model.cfg.motion.max_frames)
+        sa, ra = sa[: n * 16000 // 30], ra[: n * 16000 // 30]
+        es, fs = condition_of(model, sa, n)
+        er, fr = condition_of(model, ra, n)
+        speeds = {"speech": [], "reference": [], "transfer": []}
+        gaps = []
+        for s in range(seeds):
+            seed = 500 + 100 * i + s
+            ms = generate(model, es, n, ec, seed, fs)[0]
+            mr = generate(model, er, n, ec, seed, fr)[0]
+            mt = generate(model, er, n, ec, seed, fs)[0]
+            shuffled = M.shuffle_chunks(sa, np.random.default_rng(seed))
+            _, fsh = condition_of(model, shuffled, n)
+            mts = generate(model, er, n, ec, seed, fsh)[0]
+            gaps.append(M.timing_r(sa, mt) - M.timing_r(sa, mts))
+            for k, m in (("speech", ms), ("reference", mr), ("transfer", mt)):
+                speeds[k].append(M.part_stats(m))
+        row = {"timing_gap": float(np.mean(gaps))}
+        for k, st in speeds.items():
+            row[k] = {p: float(np.mean([x[p]["speed"] for x in st])) for p in M.PARTS}
+        out[f"{sname} + style of {rname}"] = row
+        log(f"  style {sname} <- {rname}: gap {row['timing_gap']:+.3f}, hand speed speech "
+            f"{row['speech']['hands']:.3f} / reference {row['reference']['hands']:.3f} / "
+            f"transfer {row['transfer']['hands']:.3f}")
+    return out
 
 
 def markdown(res: dict) -> str:
@@ -178,6 +213,16 @@ def markdown(res: dict) -> str:
     for name, r in res["real"].items():
         lines.append(f"| {name} | {r['r']:+.3f} | {r['worst_snap']:.1f} | "
                      f"{r['beat_align_prominent']:.3f} / {r['beat_align_prominent_shuffled_audio']:.3f} |")
+    if res.get("style"):
+        lines += ["", "Style transfer (`--style`: the speech's frame features, the reference's "
+                  "prosody vector); speed in rad/s:", "",
+                  "| speech + style of reference | timing gap | hands: speech / reference / "
+                  "transfer | body: speech / reference / transfer |", "|---|---:|---|---|"]
+        for name, r in res["style"].items():
+            lines.append(f"| {name} | {r['timing_gap']:+.3f} | {r['speech']['hands']:.3f} / "
+                         f"{r['reference']['hands']:.3f} / {r['transfer']['hands']:.3f} | "
+                         f"{r['speech']['body']:.3f} / {r['reference']['body']:.3f} / "
+                         f"{r['transfer']['body']:.3f} |")
     if res.get("long"):
         lo = res["long"]
         lines += ["", f"Long run through the s2m binary: {lo['seconds']:.0f} s ({lo['frames']} "
@@ -186,8 +231,23 @@ def markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def default_style_pairs(speech: list[str]) -> list[tuple[str, np.ndarray, str, np.ndarray]]:
+    """Calm espeak-ng speech given the excited rendition's style and the reverse (one voice
+    the denoiser never heard), and the first real recording given the excited style."""
+    from .run import SENTENCES, VOICES, render_style
+
+    text, voice = " ".join(SENTENCES), VOICES[0]
+    calm, excited = render_style("calm", text, voice), render_style("excited", text, voice)
+    pairs = [("calm", calm, "excited", excited), ("excited", excited, "calm", calm)]
+    if speech:
+        a, sr = audio_io.read_any(speech[0])
+        pairs.append((Path(speech[0]).name, audio_io.resample_to_16k(a, sr), "excited", excited))
+    return pairs
+
+
 def timing(model_path: str, clips: list[Clip], speech: list[str], ec: EvalConfig, seeds: int,
-           out: Path, cli: str | None = None, long_seconds: float = 60.0, log=print) -> dict:
+           out: Path, cli: str | None = None, long_seconds: float = 60.0, log=print,
+           style_pairs: list | None = None) -> dict:
     t0 = time.time()
     model = load(model_path)
     inputs = inputs_of(clips, speech, model.cfg.motion.max_frames)
@@ -207,7 +267,11 @@ def timing(model_path: str, clips: list[Clip], speech: list[str], ec: EvalConfig
         "real_beat_align_prominent_shuffled_audio": float(np.nanmean(
             [r["beat_align_prominent_shuffled_audio"] for r in real.values()])),
     }
+    style = None
+    if model.cfg.denoiser.frame_dim and style_pairs:
+        style = style_transfer(model, style_pairs, ec, seeds, log)
     res = {"model": model_path, "model_weights_sha256": weights_digest(model_path),
+           "style": style,
            "config": ec.__dict__, "seeds": seeds, "inputs": rows, "summary": summary,
            "real": real, "long": long_run(model_path, speech, long_seconds, cli, log),
            "minutes": round((time.time() - t0) / 60, 1)}
@@ -235,6 +299,8 @@ def add_parser(sub) -> None:
     t.add_argument("--threads", type=int, default=0)
     t.add_argument("--cli", default=None, help="the s2m binary for the long run (or S2M_CLI)")
     t.add_argument("--long-seconds", type=float, default=60.0)
+    t.add_argument("--no-style", action="store_true",
+                   help="skip the style-transfer rows (they need espeak-ng)")
     t.set_defaults(fn=_cmd)
 
 
@@ -250,6 +316,7 @@ def _cmd(a) -> int:
     ec = EvalConfig(sampler=a.sampler, steps=a.steps, guidance=a.guidance, samples=1, seed=a.seed)
     clips = load_sources(a.talkshow, a.beat2)
     res = timing(a.model, clips, a.speech, ec, a.seeds, Path(a.out), cli=a.cli,
-                 long_seconds=a.long_seconds, log=lambda m: print(m, file=sys.stderr))
+                 long_seconds=a.long_seconds, log=lambda m: print(m, file=sys.stderr),
+                 style_pairs=default_style_pairs(a.speech) if not a.no_style else None)
     print(markdown(res))
     return 0
