@@ -192,3 +192,24 @@ def test_losses_draw_position_offsets_only_when_asked():
     assert seen[0] is None
     assert seen[1].shape == (64,) and int(seen[1].min()) >= 0 and int(seen[1].max()) <= 50
     assert len(set(seen[1].tolist())) > 10
+
+
+def test_splice_switches_frame_features_at_the_cut():
+    """`--aug-splice 1`: after the cut, a window's frame features are the next window's (the
+    batch rolled by one), before it its own - the same cut as the motion's."""
+    from s2m_export.train.denoiser import TrainConfig, augment
+
+    b, n = 4, 48
+    x0 = torch.randn(b, n, 129)
+    fr = torch.arange(b, dtype=torch.float32).view(b, 1, 1).expand(b, n, 3).clone()
+    x, f = augment(x0, TrainConfig(aug_splice=1.0), torch.Generator().manual_seed(3), fr)
+    for i in range(b):
+        own = (f[i, :, 0] == i).nonzero().flatten()
+        other = (f[i, :, 0] == (i - 1) % b).nonzero().flatten()
+        assert len(own) + len(other) == n and own.max() < other.min()
+        cut = int(other.min())
+        assert n // 4 <= cut < 3 * n // 4
+        # the motion follows the other window from the same cut (up to the fade's offset)
+        d = x[i, cut + 6:] - x0[(i - 1) % b, cut + 6:]
+        assert torch.allclose(d, torch.zeros_like(d), atol=1e-6)
+    assert augment(x0, TrainConfig(), torch.Generator(), fr)[1] is fr

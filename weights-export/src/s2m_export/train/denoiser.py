@@ -357,7 +357,8 @@ def velocity_loss(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor | No
 SPLICE_FADE = 6  # frames of the cross-fade at a splice
 
 
-def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator,
+            frames: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """On-the-fly augmentation of a batch of normalised windows [B, L, F], drawn afresh every
     step so the training set has no finite list of windows a denoiser could memorise:
     - `aug_scale` a: each window's motion about its own temporal mean times exp(U(-a, a));
@@ -366,8 +367,9 @@ def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator) -> torch.Te
     - `aug_splice` p: with probability p, frames from a random cut on (the middle half of the
       window) come from the next window of the batch, shifted to meet the first part (a
       SPLICE_FADE-frame cross-fade of the offset), so the motion goes on from where it was;
-      the prosody vector stays the first window's.
-    Identity when all three are 0."""
+      the prosody vector stays the first window's; frame features (when given) switch to the
+      other window's at the cut, as its speech does.
+    Identity when all three are 0. With `frames` [B, L, frame_dim], returns (x, frames)."""
     b, n, f = x0.shape
     dev = x0.device
     x = x0
@@ -384,6 +386,9 @@ def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator) -> torch.Te
         spliced = x * (1 - after) + (other + gap.unsqueeze(1) * fade.unsqueeze(2)) * after
         use = (torch.rand(b, generator=gen) < tc.aug_splice).to(dev).view(b, 1, 1)
         x = torch.where(use, spliced, x)
+        if frames is not None:
+            fs = frames * (1 - after) + torch.roll(frames, 1, dims=0) * after
+            frames = torch.where(use, fs, frames)
     if tc.aug_scale > 0:
         s = torch.exp((torch.rand(b, 1, 1, generator=gen) * 2 - 1) * tc.aug_scale).to(dev)
         mu = x.mean(dim=1, keepdim=True)
@@ -393,7 +398,7 @@ def augment(x0: torch.Tensor, tc: TrainConfig, gen: torch.Generator) -> torch.Te
         d = torch.randn(b, 1, f, generator=gen).to(dev) * tc.aug_offset
         ramp = (torch.arange(n, device=dev).float() / n - 0.5).view(1, n, 1)
         x = x + c + d * ramp
-    return x
+    return x if frames is None else (x, frames)
 
 
 def cond_noise(e: torch.Tensor, sigma: float, gen: torch.Generator) -> torch.Tensor:
@@ -409,7 +414,10 @@ def cond_noise(e: torch.Tensor, sigma: float, gen: torch.Generator) -> torch.Ten
 def losses(model: nn.Module, sched: Schedule, x0: torch.Tensor, e: torch.Tensor,
            tc: TrainConfig, gen: torch.Generator, frames: torch.Tensor | None = None
            ) -> tuple[torch.Tensor, torch.Tensor]:
-    x0 = augment(x0, tc, gen)
+    if frames is None:
+        x0 = augment(x0, tc, gen)
+    else:
+        x0, frames = augment(x0, tc, gen, frames)
     b = x0.shape[0]
     dev = x0.device
     t = torch.randint(0, sched.num_steps, (b,), generator=gen)
