@@ -93,6 +93,7 @@ impl Inputs {
             noise: &self.noise,
             inpaint: None,
             observer: None,
+            frame_features: None,
         }
     }
 }

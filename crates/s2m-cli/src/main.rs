@@ -98,9 +98,16 @@ struct GenerateArgs {
     /// (audio that fits one window only).
     #[arg(long)]
     noise: Option<PathBuf>,
-    /// Prosody vector .npy (length E) to use instead of the encoder's output (every window).
-    #[arg(long)]
+    /// Prosody vector .npy (length E) to use instead of the encoder's output (every window;
+    /// a model with frame features still takes those from the speech).
+    #[arg(long, conflicts_with = "style")]
     prosody: Option<PathBuf>,
+    /// Style reference audio (any format, up to 10 minutes): the motion takes the prosody
+    /// vector of this recording while its timing comes from the speech (for a model with frame
+    /// features, every frame's features are still the speech's). Without frame features this
+    /// swaps the prosody vector alone.
+    #[arg(long)]
+    style: Option<PathBuf>,
 }
 
 /// Options shared by `generate` and `batch`.
@@ -393,6 +400,14 @@ pub(crate) fn setup(c: &CommonArgs) -> Result<(Generator, GenerateOptions, Skele
 fn generate(a: GenerateArgs) -> Result<()> {
     let plan = outputs::Plan::new(&a.output, a.common.num_samples)?;
     let (mut generator, mut opts, skeleton) = setup(&a.common)?;
+    if let Some(p) = &a.style {
+        // The whole reference through the encoder (its errors name the file).
+        let e = generator
+            .model()
+            .style_vector(&AudioInput::Path(p), opts.downmix)
+            .context("cannot use the style reference (--style)")?;
+        opts.prosody = Some(e);
+    }
     if let Some(p) = &a.prosody {
         let e: Array1<f32> = read_npy(p)?
             .into_dimensionality::<Ix1>()
@@ -548,6 +563,14 @@ fn write_info(model: &Model, json: Option<&str>, out: &mut impl Write) -> std::i
         "denoiser:    MDM d={} heads={} layers={} ff={} prosody_dim={}{attention}",
         d.latent_dim, d.num_heads, d.num_layers, d.ff_size, d.prosody_dim
     )?;
+    let condition = match d.frame_features.as_str() {
+        "" => "global prosody vector only".to_string(),
+        kind => format!(
+            "global prosody vector + frame features {kind} ({} values/frame)",
+            d.frame_dim
+        ),
+    };
+    writeln!(out, "condition:   {condition}")?;
     writeln!(
         out,
         "encoder:     ECAPA-TDNN channels={:?} kernels={:?} dilations={:?} embed={}",

@@ -299,9 +299,96 @@ fn info_prints_config_and_provenance() {
     let out = s2m(&["info", p(&model())]);
     assert_ok(&out);
     let text = String::from_utf8_lossy(&out.stdout);
-    for needle in ["preset:", "parameters:", "licence:", "MDM d=32"] {
+    for needle in [
+        "preset:",
+        "parameters:",
+        "licence:",
+        "MDM d=32",
+        "condition:   global prosody vector only",
+    ] {
         assert!(text.contains(needle), "info output lacks {needle:?}: {text}");
     }
+    let out = s2m(&["info", p(&frame_model())]);
+    assert_ok(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let needle = "condition:   global prosody vector + frame features mfa+energy (50 values/frame)";
+    assert!(text.contains(needle), "info output lacks {needle:?}: {text}");
+}
+
+/// The tiny model with frame features ("mfa+energy").
+fn frame_model() -> PathBuf {
+    fixtures_dir().join("model_tiny_frames.safetensors")
+}
+
+/// `--style ref.wav`: the reference's prosody vector (what `s2m prosody ref.wav` writes) with
+/// the speech's timing and frame features, so it equals `--prosody` with that vector, bit for
+/// bit; with or without frame features; an unreadable reference is a one-line error.
+#[test]
+fn generate_with_a_style_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    let speech = dir.path().join("speech.wav");
+    write_wav(&speech, &speechy(24_000, 16_000.0), 16_000); // 1.5 s → 45 frames
+    let reference = dir.path().join("reference.wav");
+    let other: Vec<f32> = speechy(40_000, 22_050.0).iter().rev().map(|v| 0.5 * v).collect();
+    write_wav(&reference, &other, 22_050);
+    let flags = [("--steps", "4"), ("--device", "cpu"), ("--seed", "3")];
+    for model in [frame_model(), model()] {
+        let name = model.file_stem().unwrap().to_string_lossy().to_string();
+        let e = dir.path().join(format!("{name}.e.npy"));
+        assert_ok(&s2m(&["prosody", p(&reference), "--model", p(&model), "-o", p(&e)]));
+        let styled = dir.path().join(format!("{name}.styled.npy"));
+        assert_ok(&generate(
+            &speech,
+            &model,
+            &styled,
+            &[&flags[..], &[("--style", p(&reference))]].concat(),
+        ));
+        let injected = dir.path().join(format!("{name}.injected.npy"));
+        assert_ok(&generate(
+            &speech,
+            &model,
+            &injected,
+            &[&flags[..], &[("--prosody", p(&e))]].concat(),
+        ));
+        let plain = dir.path().join(format!("{name}.plain.npy"));
+        assert_ok(&generate(&speech, &model, &plain, &flags));
+        let (styled, injected, plain) = (read_npy(&styled), read_npy(&injected), read_npy(&plain));
+        assert_eq!(styled.shape(), &[45, 129], "{name}: the speech's length");
+        assert_eq!(
+            styled, injected,
+            "{name}: --style = --prosody of the reference's vector"
+        );
+        assert_ne!(styled, plain, "{name}: the style changes the motion");
+    }
+    // A reference that cannot be read: one line naming it, nothing written.
+    let missing = dir.path().join("no-such-reference.wav");
+    let out = dir.path().join("never.npy");
+    let o = generate(
+        &speech,
+        &frame_model(),
+        &out,
+        &[("--style", p(&missing)), ("--device", "cpu")],
+    );
+    assert_clean_failure(&o, "style reference", &out);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no-such-reference.wav"));
+    let garbage = dir.path().join("garbage.wav");
+    std::fs::write(&garbage, b"RIFF not really").unwrap();
+    let o = generate(
+        &speech,
+        &frame_model(),
+        &out,
+        &[("--style", p(&garbage)), ("--device", "cpu")],
+    );
+    assert_clean_failure(&o, "garbage.wav", &out);
+    // --style and --prosody together: a usage error.
+    let e = dir.path().join("model_tiny_frames.e.npy");
+    let o = generate(
+        &speech,
+        &frame_model(),
+        &out,
+        &[("--style", p(&reference)), ("--prosody", p(&e))],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 /// `s2m ARGS` with standard output connected to `stdout` (stderr captured).

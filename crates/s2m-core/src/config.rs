@@ -161,6 +161,16 @@ pub struct DenoiserConfig {
     /// every frame and every frame to it. 0 (absent from the JSON): full attention, as MDM.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub attn_window: usize,
+    /// Frame-level speech conditioning (ours, not MDM's): which speech features each motion
+    /// frame is given (`crate::frame_features::FrameFeatures`: "energy" or "mfa+energy"),
+    /// embedded by `embed_frames` and added to that frame's token. "" (absent from the JSON):
+    /// none, as MDM (the prosody vector is the only condition).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub frame_features: String,
+    /// Values per frame of those features (`embed_frames`' input width): 0 without them, 2 for
+    /// "energy", `prosody_encoder.channels[-1] + 2` for "mfa+energy". 0 is absent from the JSON.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub frame_dim: usize,
 }
 
 fn is_zero(v: &usize) -> bool {
@@ -322,6 +332,23 @@ impl ModelConfig {
             return Err(bad(format!(
                 "motion.max_frames = {} needs max_frames + 1 <= denoiser.max_len = {}",
                 m.max_frames, d.max_len
+            )));
+        }
+        let kind = crate::frame_features::FrameFeatures::parse(&d.frame_features)?;
+        let mfa_channels = e.channels.last().copied().unwrap_or(0);
+        let want = kind.map_or(0, |k| k.dim(mfa_channels));
+        if d.frame_dim != want {
+            return Err(bad(format!(
+                "denoiser.frame_dim = {} but denoiser.frame_features = {:?} has {want} values per frame",
+                d.frame_dim, d.frame_features
+            )));
+        }
+        if kind.is_some() && m.fps != crate::frame_features::FPS {
+            return Err(bad(format!(
+                "denoiser.frame_features = {:?} is defined at {} fps but motion.fps = {}",
+                d.frame_features,
+                crate::frame_features::FPS,
+                m.fps
             )));
         }
         if self.diffusion.steps > d.max_len {
@@ -535,6 +562,14 @@ impl DenoiserConfig {
                 self.attn_window, self.max_len
             )));
         }
+        // The exact width of "mfa+energy" needs the encoder's channels: `ModelConfig::validate`.
+        let kind = crate::frame_features::FrameFeatures::parse(&self.frame_features)?;
+        if kind.is_none() != (self.frame_dim == 0) || kind.is_some_and(|k| k.dim(0) > self.frame_dim) {
+            return Err(bad(format!(
+                "denoiser.frame_dim = {} does not fit denoiser.frame_features = {:?}",
+                self.frame_dim, self.frame_features
+            )));
+        }
         Ok(())
     }
 }
@@ -746,6 +781,68 @@ pub(crate) mod tests {
             .expect_err("wide")
             .to_string();
         assert!(e.contains("denoiser.attn_window = 4294967296 exceeds max_len"), "{e}");
+    }
+
+    #[test]
+    fn frame_features_are_optional_round_trip_and_must_agree() {
+        // Absent (every MDM-style file): none; serialised back without either key, so old
+        // files keep their bytes.
+        let cfg = ModelConfig::from_metadata(&meta(&tiny_json(), "1")).expect("valid");
+        assert_eq!((cfg.denoiser.frame_features.as_str(), cfg.denoiser.frame_dim), ("", 0));
+        let json = serde_json::to_value(&cfg.denoiser).expect("serialise");
+        assert!(
+            json.get("frame_features").is_none() && json.get("frame_dim").is_none(),
+            "{json}"
+        );
+        // "energy": 2 values; "mfa+energy": the mfa channels (48 here) + 2. Both round-trip.
+        for (kind, dim) in [("energy", 2), ("mfa+energy", 50)] {
+            let mut c = tiny_json();
+            c["denoiser"]["frame_features"] = kind.into();
+            c["denoiser"]["frame_dim"] = dim.into();
+            let cfg = ModelConfig::from_metadata(&meta(&c, "1")).unwrap_or_else(|e| panic!("{kind}: {e}"));
+            assert_eq!(
+                (cfg.denoiser.frame_features.as_str(), cfg.denoiser.frame_dim),
+                (kind, dim)
+            );
+            let json = serde_json::to_value(&cfg.denoiser).expect("serialise");
+            assert_eq!(
+                (json["frame_features"].as_str(), json["frame_dim"].as_u64()),
+                (Some(kind), Some(dim as u64))
+            );
+            let back: DenoiserConfig = serde_json::from_value(json).expect("parse back");
+            assert_eq!(back, cfg.denoiser);
+        }
+        // Contradictions are config errors naming both fields.
+        for (kind, dim) in [
+            ("energy", 0),
+            ("energy", 50),
+            ("mfa+energy", 2),
+            ("mfa+energy", 48),
+            ("", 2),
+        ] {
+            let mut c = tiny_json();
+            c["denoiser"]["frame_features"] = kind.into();
+            c["denoiser"]["frame_dim"] = dim.into();
+            let e = ModelConfig::from_metadata(&meta(&c, "1")).expect_err("contradiction");
+            assert!(matches!(e, Error::Config(_)), "{e}");
+            let e = e.to_string();
+            assert!(
+                e.contains(&format!("denoiser.frame_dim = {dim}")) && e.contains("denoiser.frame_features"),
+                "{kind:?}/{dim}: {e}"
+            );
+        }
+        let mut c = tiny_json();
+        c["denoiser"]["frame_features"] = "pitch".into();
+        c["denoiser"]["frame_dim"] = 2.into();
+        let e = err_of(&c);
+        assert!(e.contains("denoiser.frame_features = \"pitch\""), "{e}");
+        // The features are defined at 30 fps.
+        let mut c = tiny_json();
+        c["denoiser"]["frame_features"] = "energy".into();
+        c["denoiser"]["frame_dim"] = 2.into();
+        c["motion"]["fps"] = 25.into();
+        let e = err_of(&c);
+        assert!(e.contains("motion.fps = 25") && e.contains("30 fps"), "{e}");
     }
 
     #[test]

@@ -408,6 +408,26 @@ impl EcapaTdnn {
         self.run_fast(ws, fbank_normed, None)
     }
 
+    /// [`Self::forward_with`], also returning the `mfa` layer's output `[C, F]` (channels-first,
+    /// before attentive statistics pooling) of the same pass: the frame-level features of
+    /// `crate::frame_features`. The embedding is bit-identical to [`Self::forward_with`]'s; the
+    /// only extra work is one copy of `[C, F]` out of the workspace.
+    pub fn forward_with_mfa(
+        &self,
+        ws: &mut EcapaWorkspace,
+        fbank_normed: ArrayView2<f32>,
+    ) -> Result<(Array1<f32>, Array2<f32>)> {
+        self.check_input(fbank_normed)?;
+        let embedding = self.run_fast(ws, fbank_normed, None)?;
+        let (c, f) = (self.mfa.conv.weight.dim().0, fbank_normed.nrows());
+        let mfa = ws
+            .mfa
+            .get(..c * f)
+            .ok_or_else(|| Error::Internal("prosody encoder: mfa buffer shorter than [C, F]".into()))?;
+        let mfa = Array2::from_shape_vec((c, f), mfa.to_vec()).map_err(shape_err)?;
+        Ok((embedding, mfa))
+    }
+
     /// [`Self::forward`], also returning the intermediates (fixture keys), of the fast path.
     pub fn forward_traced(&self, fbank_normed: ArrayView2<f32>) -> Result<EcapaTrace> {
         self.check_input(fbank_normed)?;
@@ -1175,6 +1195,20 @@ mod tests {
         }
         let plain = enc.forward(x.view()).unwrap();
         assert_eq!(plain, fast.embedding, "forward = forward_traced's embedding");
+        // One pass for both: the embedding of `forward` bit for bit, and the mfa output as the
+        // reference path's intermediate at the same bars.
+        let (emb, mfa) = enc.forward_with_mfa(&mut EcapaWorkspace::new(), x.view()).unwrap();
+        assert_eq!(emb, plain, "forward_with_mfa's embedding = forward's");
+        assert_eq!(mfa, fast.mfa, "forward_with_mfa's mfa = forward_traced's");
+        let e = owned(&reference.mfa);
+        check(
+            "forward_with_mfa mfa",
+            mfa.as_slice().unwrap(),
+            e.as_slice().unwrap(),
+            e.shape(),
+            abs,
+            rel,
+        );
     }
 
     #[test]
@@ -1216,6 +1250,11 @@ mod tests {
         assert_eq!(ws.bytes(), bytes, "no growth on a second call of the same length");
         let shorter = enc.forward_with(&mut ws, x.slice(s![..40, ..])).unwrap();
         assert_eq!(shorter, enc.forward(x.slice(s![..40, ..])).unwrap());
+        // A shorter clip after a longer one in the same workspace: its own [C, 40] mfa only.
+        let (emb, mfa) = enc.forward_with_mfa(&mut ws, x.slice(s![..40, ..])).unwrap();
+        assert_eq!(emb, shorter);
+        assert_eq!(mfa, enc.forward_traced(x.slice(s![..40, ..])).unwrap().mfa);
+        assert!(enc.forward_with_mfa(&mut ws, x.slice(s![..0, ..])).is_err());
     }
 
     #[test]

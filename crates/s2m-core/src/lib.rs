@@ -18,6 +18,7 @@ pub mod diffusion;
 pub mod ecapa_tdnn;
 pub mod error;
 pub mod export;
+pub mod frame_features;
 pub mod mdm;
 pub mod noise;
 pub mod ops;

@@ -11,6 +11,7 @@
 //! | `embed_timestep.time_embed_0` | `embed_timestep.time_embed.0.*` | `[d, d]`, `[d]` |
 //! | `embed_timestep.time_embed_2` | `embed_timestep.time_embed.2.*` | `[d, d]`, `[d]` |
 //! | `embed_prosody` | `embed_prosody.*` (MDM's `embed_text`) | `[d, E]`, `[d]` |
+//! | `embed_frames` (ours, only when `frame_dim` > 0) | `embed_frames.*` | `[d, frame_dim]`, `[d]` |
 //! | `layers[i].self_attn.in_proj_weight` | `seqTransEncoder.layers.{i}.self_attn.in_proj_weight` | `[3d, d]`: Q, K, V rows |
 //! | `layers[i].self_attn.in_proj_bias` | `….self_attn.in_proj_bias` | `[3d]` |
 //! | `layers[i].self_attn.out_proj` | `….self_attn.out_proj.*` | `[d, d]`, `[d]` |
@@ -23,6 +24,15 @@
 //! `embed_prosody(e)`; sequence `[token, frame 0 … N-1]` + `pe[0..N+1]` (the token gets `pe[0]`);
 //! POST-norm encoder layers with exact-erf GELU; drop the token; `poseFinal`. A zero prosody row
 //! is the null condition (the token is then exactly `embed_prosody.bias` + time embedding).
+//!
+//! Frame-level speech conditioning (ours, `denoiser.frame_features`): a model with
+//! `frame_dim` > 0 has `embed_frames`, and every forward takes the frame embedding
+//! `embed_frames(f) [B, N, d]` of the batch's frame features, precomputed once per sampling
+//! call ([`Mdm::frame_embedding`]), added to each frame's pose embedding BEFORE the pe addition:
+//! frame i of the sequence is `(poseEmbedding(x_i) + femb_i) + pe[i+1]`; the condition token is
+//! unchanged. The null (unconditional) branch's features are zero, so its frame embedding is
+//! `embed_frames.bias` on every frame. A model without frame features takes `None` and computes
+//! exactly MDM's forward.
 
 use ndarray::{Array1, Array2, Array3, ArrayView1, ArrayView2, ArrayView3, ArrayViewMut2, Axis, s};
 use rayon::prelude::*;
@@ -175,6 +185,9 @@ pub struct Mdm {
     pub embed_timestep: TimestepEmbedder,
     /// `embed_prosody`: Linear(prosody_dim, d) (MDM's `embed_text`).
     pub embed_prosody: Linear,
+    /// `embed_frames`: Linear(frame_dim, d), the frame features' embedding (ours); `None` when
+    /// `cfg.frame_dim` is 0 (MDM).
+    pub embed_frames: Option<Linear>,
     /// `seqTransEncoder.layers.{i}`.
     pub layers: Vec<TransformerEncoderLayer>,
     /// `output_process`.
@@ -199,6 +212,18 @@ impl Mdm {
             "[latent_dim, motion_dim]",
         )?;
         check(w, "embed_prosody.weight", &[d, e], "[latent_dim, prosody_dim]")?;
+        let embed_frames = if cfg.frame_dim > 0 {
+            check(w, "embed_frames.weight", &[d, cfg.frame_dim], "[latent_dim, frame_dim]")?;
+            Some(Linear::load(&w.pp("embed_frames"), cfg.frame_dim, d)?)
+        } else if w.contains_prefix("embed_frames") {
+            return Err(Error::Config(format!(
+                "{}: the config gives denoiser.frame_dim = 0 (no frame features) but the file has tensors under `{}`",
+                w.file().name(),
+                w.key("embed_frames")
+            )));
+        } else {
+            None
+        };
         let layers_w = w.pp("seqTransEncoder").pp("layers");
         check(
             &layers_w,
@@ -224,6 +249,7 @@ impl Mdm {
                 time_embed_2: Linear::load(&w.pp("embed_timestep").pp("time_embed").pp(2), d, d)?,
             },
             embed_prosody: Linear::load(&w.pp("embed_prosody"), e, d)?,
+            embed_frames,
             layers: (0..cfg.num_layers)
                 .map(|i| TransformerEncoderLayer::load(&layers_w.pp(i), cfg))
                 .collect::<Result<_>>()?,
@@ -237,17 +263,65 @@ impl Mdm {
 
     /// Predict x0 `[B, N, motion_dim]` for `x_t [B, N, motion_dim]` at diffusion step `t`
     /// (an ORIGINAL timestep index, shared by the batch) and `prosody [B, prosody_dim]` (a zero
-    /// row is the null condition). Needs 1 ≤ N ≤ max_len - 1, t < max_len, finite inputs.
+    /// row is the null condition). Needs 1 ≤ N ≤ max_len - 1, t < max_len, finite inputs. For
+    /// a model without frame features (a model with them needs [`Mdm::forward_with_frames`]).
     ///
     /// The fast path ([`Mdm::forward_into`] with fresh buffers); [`Mdm::forward_reference`] is
     /// the readable one it is tested against.
     pub fn forward(&self, x_t: ArrayView3<f32>, t: usize, prosody: ArrayView2<f32>) -> Result<Array3<f32>> {
+        self.forward_with_frames(x_t, t, prosody, None)
+    }
+
+    /// [`Mdm::forward`] with the frame embedding `frame_emb [B, N, d]` of each sequence
+    /// ([`Mdm::frame_embedding`]; `embed_frames.bias` on every frame of a null row): required
+    /// for a model with frame features, `None` for one without (an error otherwise).
+    pub fn forward_with_frames(
+        &self,
+        x_t: ArrayView3<f32>,
+        t: usize,
+        prosody: ArrayView2<f32>,
+        frame_emb: Option<ArrayView3<f32>>,
+    ) -> Result<Array3<f32>> {
         let mut out = Array3::<f32>::zeros(x_t.raw_dim());
         let slice = out
             .as_slice_mut()
             .ok_or_else(|| Error::Internal("denoiser: non-contiguous output".into()))?;
-        self.forward_into(&mut Workspace::default(), x_t, t, prosody, slice)?;
+        self.forward_into_with_frames(&mut Workspace::default(), x_t, t, prosody, frame_emb, slice)?;
         Ok(out)
+    }
+
+    /// The frame embedding `embed_frames(f) [B, N, d]` of raw frame features
+    /// `feats [B, N, frame_dim]` (what [`Mdm::forward_with_frames`] adds to each frame; computed
+    /// once per sampling call, not per step). The null (unconditional) branch's features are
+    /// zero, so its rows are `embed_frames.bias` on every frame: build them from the bias. An
+    /// error for a model without frame features, a wrong shape or a non-finite value.
+    pub fn frame_embedding(&self, feats: ArrayView3<f32>) -> Result<Array3<f32>> {
+        let lin = self.embed_frames.as_ref().ok_or_else(|| {
+            Error::InvalidArgument("denoiser: this model has no frame features (denoiser.frame_dim = 0)".into())
+        })?;
+        let (b, n, f) = feats.dim();
+        if f != self.cfg.frame_dim {
+            return Err(Error::InvalidArgument(format!(
+                "denoiser: frame features have shape {:?}, expected [B, N, {}] (denoiser.frame_dim)",
+                feats.shape(),
+                self.cfg.frame_dim
+            )));
+        }
+        if let Some(i) = feats.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite(format!(
+                "denoiser input frame features[{}, {}, {}]",
+                i / (n * f).max(1),
+                (i / f.max(1)) % n.max(1),
+                i % f.max(1)
+            )));
+        }
+        let d = self.cfg.latent_dim;
+        let rows = feats
+            .to_shape(((b * n, f), ndarray::Order::RowMajor))
+            .map_err(shape_err)?;
+        let mut out = vec![0f32; b * n * d];
+        linear_rows(&mut out, rows.view(), lin)?;
+        Array3::from_shape_vec((b, n, d), out).map_err(shape_err)
     }
 
     /// [`Mdm::forward`] into `out` (`B·N·motion_dim` values, `[B, N, motion_dim]` row-major),
@@ -264,7 +338,21 @@ impl Mdm {
         prosody: ArrayView2<f32>,
         out: &mut [f32],
     ) -> Result<()> {
-        self.check_inputs(x_t, t, prosody)?;
+        self.forward_into_with_frames(ws, x_t, t, prosody, None, out)
+    }
+
+    /// [`Mdm::forward_into`] with the frame embedding `frame_emb [B, N, d]` (as
+    /// [`Mdm::forward_with_frames`]).
+    pub fn forward_into_with_frames(
+        &self,
+        ws: &mut Workspace,
+        x_t: ArrayView3<f32>,
+        t: usize,
+        prosody: ArrayView2<f32>,
+        frame_emb: Option<ArrayView3<f32>>,
+        out: &mut [f32],
+    ) -> Result<()> {
+        self.check_inputs(x_t, t, prosody, frame_emb)?;
         if out.len() != x_t.len() {
             return Err(Error::InvalidArgument(format!(
                 "denoiser: output buffer of {} values for x_t of shape {:?}",
@@ -272,15 +360,28 @@ impl Mdm {
                 x_t.shape()
             )));
         }
-        self.run_fast(ws, x_t, t, prosody, out, None)
+        self.run_fast(ws, x_t, t, prosody, frame_emb, out, None)
     }
 
     /// One sequence (`x_t [N, motion_dim]`, `prosody [prosody_dim]`), returning the intermediates
     /// (of the fast path, as [`Mdm::forward`]).
     pub fn forward_traced(&self, x_t: ArrayView2<f32>, t: usize, prosody: ArrayView1<f32>) -> Result<MdmTrace> {
+        self.forward_traced_with_frames(x_t, t, prosody, None)
+    }
+
+    /// [`Mdm::forward_traced`] with the sequence's frame embedding `frame_emb [N, d]` (as
+    /// [`Mdm::forward_with_frames`]; `MdmTrace::input` then includes it).
+    pub fn forward_traced_with_frames(
+        &self,
+        x_t: ArrayView2<f32>,
+        t: usize,
+        prosody: ArrayView1<f32>,
+        frame_emb: Option<ArrayView2<f32>>,
+    ) -> Result<MdmTrace> {
         let x3 = x_t.insert_axis(Axis(0));
         let p2 = prosody.insert_axis(Axis(0));
-        self.check_inputs(x3, t, p2)?;
+        let f3 = frame_emb.map(|f| f.insert_axis(Axis(0)));
+        self.check_inputs(x3, t, p2, f3)?;
         let d = self.cfg.latent_dim;
         let mut trace = MdmTrace {
             time_emb: Array1::zeros(d),
@@ -293,7 +394,7 @@ impl Mdm {
         let slice = x0
             .as_slice_mut()
             .ok_or_else(|| Error::Internal("denoiser: non-contiguous output".into()))?;
-        self.run_fast(&mut Workspace::default(), x3, t, p2, slice, Some(&mut trace))?;
+        self.run_fast(&mut Workspace::default(), x3, t, p2, f3, slice, Some(&mut trace))?;
         trace.x0 = x0;
         Ok(trace)
     }
@@ -301,9 +402,21 @@ impl Mdm {
     /// The readable ndarray forward (each layer through [`TransformerEncoderLayer::forward`]):
     /// the oracle the fast path is tested against. Same contract as [`Mdm::forward`].
     pub fn forward_reference(&self, x_t: ArrayView3<f32>, t: usize, prosody: ArrayView2<f32>) -> Result<Array3<f32>> {
-        self.check_inputs(x_t, t, prosody)?;
+        self.forward_reference_with_frames(x_t, t, prosody, None)
+    }
+
+    /// [`Mdm::forward_reference`] with the frame embedding `frame_emb [B, N, d]` (as
+    /// [`Mdm::forward_with_frames`]).
+    pub fn forward_reference_with_frames(
+        &self,
+        x_t: ArrayView3<f32>,
+        t: usize,
+        prosody: ArrayView2<f32>,
+        frame_emb: Option<ArrayView3<f32>>,
+    ) -> Result<Array3<f32>> {
+        self.check_inputs(x_t, t, prosody, frame_emb)?;
         let (b, n, m) = x_t.dim();
-        let x0 = self.run(x_t, t, prosody)?;
+        let x0 = self.run(x_t, t, prosody, frame_emb)?;
         x0.into_shape_with_order((b, n, m)).map_err(shape_err)
     }
 
@@ -313,11 +426,18 @@ impl Mdm {
             + self.embed_timestep.time_embed_0.n_params()
             + self.embed_timestep.time_embed_2.n_params()
             + self.embed_prosody.n_params()
+            + self.embed_frames.as_ref().map_or(0, Linear::n_params)
             + self.layers.iter().map(TransformerEncoderLayer::n_params).sum::<usize>()
             + self.output_process.pose_final.n_params()
     }
 
-    fn check_inputs(&self, x_t: ArrayView3<f32>, t: usize, prosody: ArrayView2<f32>) -> Result<()> {
+    fn check_inputs(
+        &self,
+        x_t: ArrayView3<f32>,
+        t: usize,
+        prosody: ArrayView2<f32>,
+        frame_emb: Option<ArrayView3<f32>>,
+    ) -> Result<()> {
         let (b, n, m) = x_t.dim();
         let rows = self.pe.nrows();
         if m != self.cfg.motion_dim {
@@ -363,18 +483,59 @@ impl Mdm {
                 i % e
             )));
         }
+        let d = self.cfg.latent_dim;
+        match (frame_emb, &self.embed_frames) {
+            (None, None) => {}
+            (Some(_), None) => {
+                return Err(Error::InvalidArgument(
+                    "denoiser: a frame embedding for a model without frame features (denoiser.frame_dim = 0)".into(),
+                ));
+            }
+            (None, Some(_)) => {
+                return Err(Error::InvalidArgument(format!(
+                    "denoiser: this model is conditioned on frame features ({:?}): pass the frame embedding [B, N, {d}]",
+                    self.cfg.frame_features
+                )));
+            }
+            (Some(fe), Some(_)) => {
+                if fe.dim() != (b, n, d) {
+                    return Err(Error::InvalidArgument(format!(
+                        "denoiser: frame embedding has shape {:?}, expected [{b}, {n}, {d}]",
+                        fe.shape()
+                    )));
+                }
+                if let Some(i) = fe.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::NonFinite(format!(
+                        "denoiser input frame embedding[{}, {}, {}]",
+                        i / (n * d),
+                        (i / d) % n,
+                        i % d
+                    )));
+                }
+            }
+        }
         Ok(())
     }
 
     /// The reference forward pass on checked inputs; returns x0 as `[B·N, motion_dim]`.
-    fn run(&self, x_t: ArrayView3<f32>, t: usize, prosody: ArrayView2<f32>) -> Result<Array2<f32>> {
+    fn run(
+        &self,
+        x_t: ArrayView3<f32>,
+        t: usize,
+        prosody: ArrayView2<f32>,
+        frame_emb: Option<ArrayView3<f32>>,
+    ) -> Result<Array2<f32>> {
         let (b, n, m) = x_t.dim();
         let d = self.cfg.latent_dim;
         let l = n + 1;
         let frames = x_t
             .to_shape(((b * n, m), ndarray::Order::RowMajor))
             .map_err(shape_err)?;
-        let h = self.input_process.pose_embedding.forward(frames.view());
+        let mut h = self.input_process.pose_embedding.forward(frames.view());
+        // + the frame embedding, before pe (as the PyTorch reference: input_process(x) + fe)
+        if let Some(fe) = frame_emb {
+            h += &fe.to_shape(((b * n, d), ndarray::Order::RowMajor)).map_err(shape_err)?;
+        }
         let time_emb = self.embed_timestep.forward(self.pe.row(t));
         let mut tokens = self.embed_prosody.forward(prosody);
         tokens += &time_emb;
@@ -519,12 +680,14 @@ const MAX_QUERY_CHUNK: usize = 512;
 
 impl Mdm {
     /// The fast forward on checked inputs, x0 into `out` (`[B·N, motion_dim]`).
+    #[allow(clippy::too_many_arguments)]
     fn run_fast(
         &self,
         ws: &mut Workspace,
         x_t: ArrayView3<f32>,
         t: usize,
         prosody: ArrayView2<f32>,
+        frame_emb: Option<ArrayView3<f32>>,
         out: &mut [f32],
         mut trace: Option<&mut MdmTrace>,
     ) -> Result<()> {
@@ -544,7 +707,8 @@ impl Mdm {
         linear_rows(cond, prosody, &self.embed_prosody)?;
         ops::add_bias_rows(cond, temb);
 
-        // Sequence b: [token_b, poseEmbedding(x_t[b])] + pe[0..L], one sequence per task.
+        // Sequence b: [token_b, poseEmbedding(x_t[b]) (+ femb[b])] + pe[0..L], one sequence per
+        // task; the frame embedding joins the pose embedding before pe, as in the reference.
         let pose = &self.input_process.pose_embedding;
         let pose_bias = sl(&pose.bias, "poseEmbedding.bias")?;
         let pe = self.pe.view();
@@ -562,6 +726,15 @@ impl Mdm {
                     Accum::Replace,
                 )?;
                 ops::add_feature_bias(seq.slice_mut(s![.., 1..]), pose_bias);
+                if let Some(fe) = frame_emb {
+                    // + femb[i]ᵀ, in tiles of 16 frames (femb is token-major)
+                    let fe = fe.index_axis(Axis(0), i);
+                    for j0 in (0..l - 1).step_by(16) {
+                        let j1 = (j0 + 16).min(l - 1);
+                        let mut tile = seq.slice_mut(s![.., 1 + j0..1 + j1]);
+                        tile += &fe.slice(s![j0..j1, ..]).t();
+                    }
+                }
                 seq.column_mut(0).assign(&ArrayView1::from(&cond[i * d..(i + 1) * d]));
                 // + pe[0..L]ᵀ, in tiles of 16 tokens (pe is token-major)
                 for j0 in (0..l).step_by(16) {
@@ -793,6 +966,115 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn frame_embedding_joins_the_pose_embedding_before_pe() {
+        use crate::testing::{Rng, frame_denoiser_config};
+        // 37 frames (three 16-frame tiles, the last partial), 3 sequences, 6 feature values.
+        let mdm = random_mdm(frame_denoiser_config(48, 4, 2, 80, 24, "mfa+energy", 6), 3);
+        let fd = mdm.cfg.frame_dim;
+        let (x, p) = inputs(3, 37, 24);
+        let feats = Rng::new(9).a3(3, 37, fd, 1.0);
+        let femb = mdm.frame_embedding(feats.view()).unwrap();
+        assert_eq!(femb.dim(), (3, 37, 48));
+        // embed_frames(f) row by row, the reference Linear
+        let lin = mdm.embed_frames.as_ref().unwrap();
+        let want = lin.forward(feats.to_shape((3 * 37, fd)).unwrap().view());
+        assert_rel_l2(
+            "frame_embedding vs Linear::forward",
+            femb.as_standard_layout().as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[3, 37, 48],
+            1e-6,
+        );
+        let fast = mdm
+            .forward_with_frames(x.view(), 321, p.view(), Some(femb.view()))
+            .unwrap();
+        let reference = mdm
+            .forward_reference_with_frames(x.view(), 321, p.view(), Some(femb.view()))
+            .unwrap();
+        // rel L2 1e-6, as the comparison without frame features
+        assert_rel_l2(
+            "fast vs reference forward with frames",
+            fast.as_slice().unwrap(),
+            reference.as_slice().unwrap(),
+            fast.shape(),
+            1e-6,
+        );
+        // The traced path is the fast one, and its input is ((pose + femb) + pe) on the frames
+        // and the unchanged token at position 0.
+        let tr = mdm
+            .forward_traced_with_frames(
+                x.index_axis(Axis(0), 1),
+                321,
+                p.row(1),
+                Some(femb.index_axis(Axis(0), 1)),
+            )
+            .unwrap();
+        assert_eq!(tr.x0, fast.index_axis(Axis(0), 1));
+        let pose = mdm.input_process.pose_embedding.forward(x.index_axis(Axis(0), 1));
+        let plain = mdm.forward_traced(x.index_axis(Axis(0), 1), 321, p.row(1));
+        assert!(plain.is_err(), "a frame model needs its frame embedding");
+        for n in [0, 17, 36] {
+            for c in [0, 20, 47] {
+                let want = (pose[[n, c]] + femb[[1, n, c]]) + mdm.pe[[n + 1, c]];
+                assert!((tr.input[[n + 1, c]] - want).abs() <= 1e-5, "frame {n} channel {c}");
+            }
+        }
+        // A zero feature row embeds to exactly embed_frames.bias (the null frame).
+        let zero = mdm.frame_embedding(Array3::zeros((1, 2, fd)).view()).unwrap();
+        for row in zero.index_axis(Axis(0), 0).rows() {
+            assert_eq!(row, lin.bias);
+        }
+        // The frame embedding moves the output; the batch's rows stay independent.
+        let moved = mdm
+            .forward_with_frames(x.view(), 321, p.view(), Some((&femb * 0.5).view()))
+            .unwrap();
+        assert!(moved.index_axis(Axis(0), 0) != fast.index_axis(Axis(0), 0));
+        let single = mdm
+            .forward_with_frames(
+                x.slice(s![2..3, .., ..]),
+                321,
+                p.slice(s![2..3, ..]),
+                Some(femb.slice(s![2..3, .., ..])),
+            )
+            .unwrap();
+        assert_eq!(single.index_axis(Axis(0), 0), fast.index_axis(Axis(0), 2));
+    }
+
+    #[test]
+    fn frame_inputs_must_match_the_model() {
+        use crate::testing::frame_denoiser_config;
+        let plain = random_mdm(denoiser_config(32, 2, 1, 64, 16), 5);
+        let framed = random_mdm(frame_denoiser_config(32, 2, 1, 64, 16, "energy", 2), 5);
+        // Frame features drawn last: the other weights are those of the same config without.
+        assert_eq!(framed.layers[0].linear1.weight, plain.layers[0].linear1.weight);
+        assert_eq!(framed.n_params(), plain.n_params() + 2 * 32 + 32);
+        let (x, p) = inputs(2, 9, 16);
+        let femb = Array3::<f32>::zeros((2, 9, 32));
+        let err = |r: Result<Array3<f32>>| r.expect_err("must fail").to_string();
+        let e = err(plain.forward_with_frames(x.view(), 3, p.view(), Some(femb.view())));
+        assert!(e.contains("without frame features"), "{e}");
+        let e = err(framed.forward(x.view(), 3, p.view()));
+        assert!(e.contains("pass the frame embedding [B, N, 32]"), "{e}");
+        let e = err(framed.forward_reference(x.view(), 3, p.view()));
+        assert!(e.contains("pass the frame embedding"), "{e}");
+        let short = Array3::<f32>::zeros((2, 8, 32));
+        let e = err(framed.forward_with_frames(x.view(), 3, p.view(), Some(short.view())));
+        assert!(e.contains("[2, 8, 32], expected [2, 9, 32]"), "{e}");
+        let mut nan = femb.clone();
+        nan[[1, 4, 7]] = f32::NAN;
+        let e = err(framed.forward_with_frames(x.view(), 3, p.view(), Some(nan.view())));
+        assert!(e.contains("frame embedding[1, 4, 7]"), "{e}");
+        let e = err(framed.frame_embedding(Array3::zeros((2, 9, 3)).view()));
+        assert!(e.contains("expected [B, N, 2]"), "{e}");
+        let mut f = Array3::<f32>::zeros((2, 9, 2));
+        f[[0, 3, 1]] = f32::INFINITY;
+        let e = err(framed.frame_embedding(f.view()));
+        assert!(e.contains("frame features[0, 3, 1]"), "{e}");
+        let e = err(plain.frame_embedding(Array3::zeros((2, 9, 2)).view()));
+        assert!(e.contains("no frame features"), "{e}");
     }
 
     #[test]

@@ -9,6 +9,16 @@
 //! every backend. Frame count: `N = samples_16k · fps / 16000` (integer division), at least 1.
 //! Audio that fits one window (by default the model's `max_frames`) is one sampling call;
 //! longer audio goes through [`crate::windowed`] (overlapping windows, inpainted seams).
+//!
+//! What conditions a window ([`Model::condition`]): the prosody vector, and for a model with
+//! frame features (`denoiser.frame_features`, ours) the window's `[N, frame_dim]` features
+//! ([`crate::frame_features`]). A model with frame features reads exactly the samples of the
+//! window's frames, `[sample_of(start), sample_of(end))`, for both (one encoder pass gives the
+//! prosody vector and the `mfa` output); a model without reads the audio as MDM-style models
+//! always have (the whole clip for one window; to the end of the stream for the last).
+//! [`GenerateOptions::prosody`] replaces the prosody vector only: the frame features always
+//! come from the speech. [`Model::style_vector`] gives the prosody vector of a reference
+//! recording for it ("say it like this one", with the speech's timing).
 
 use std::path::{Path, PathBuf};
 
@@ -18,8 +28,9 @@ use crate::audio::{self, Downmix, Waveform};
 use crate::config::ModelConfig;
 use crate::diffusion::respace::Spacing;
 use crate::diffusion::{Noise, SampleRequest, Sampler, SamplerKind, SpacedSchedule};
-use crate::ecapa_tdnn::EcapaTdnn;
+use crate::ecapa_tdnn::{EcapaTdnn, EcapaWorkspace};
 use crate::error::{Error, Result};
+use crate::frame_features::{self, FrameFeatures};
 use crate::mdm::Mdm;
 use crate::weights::WeightsFile;
 use crate::windowed::{self, MotionChunk, ProgressObserver, WindowOptions};
@@ -108,19 +119,106 @@ impl Model {
     /// The prosody vector `[E]` of 16 kHz audio: fbank → gcmvn → ECAPA (L2-normalised). Audio
     /// longer than [`MAX_ENCODER_FRAMES`] fbank frames is an error (checked before any work).
     pub fn prosody(&self, samples_16k: &[f32]) -> Result<Array1<f32>> {
+        Ok(self.encode(samples_16k, false)?.0)
+    }
+
+    /// [`Model::prosody`] and the encoder's frame-level `mfa` output `[C, F]` (before pooling;
+    /// [`crate::frame_features::pool_fbank_frames`]) from ONE encoder pass.
+    pub fn prosody_and_mfa(&self, samples_16k: &[f32]) -> Result<(Array1<f32>, Array2<f32>)> {
+        match self.encode(samples_16k, true)? {
+            (e, Some(mfa)) => Ok((e, mfa)),
+            (_, None) => Err(Error::Internal("prosody encoder: no mfa output".into())),
+        }
+    }
+
+    /// One encoder pass: the embedding, and the `mfa` output when `with_mfa`.
+    fn encode(&self, samples_16k: &[f32], with_mfa: bool) -> Result<(Array1<f32>, Option<Array2<f32>>)> {
         check_encoder_length(samples_16k.len() as u64)?;
         let fbank = audio::fbank(samples_16k)?;
         let normed = audio::gcmvn(&fbank, &self.gcmvn_mean, &self.gcmvn_std);
-        let e = self.prosody_encoder.forward(normed.view())?;
-        // Finite weights can still overflow f32; never hand out a NaN embedding.
-        if let Some(i) = e.iter().position(|v| !v.is_finite()) {
+        let (e, mfa) = if with_mfa {
+            let (e, mfa) = self
+                .prosody_encoder
+                .forward_with_mfa(&mut EcapaWorkspace::new(), normed.view())?;
+            (e, Some(mfa))
+        } else {
+            (self.prosody_encoder.forward(normed.view())?, None)
+        };
+        // Finite weights can still overflow f32; never hand out a NaN embedding (or feature).
+        let bad = e
+            .iter()
+            .position(|v| !v.is_finite())
+            .map(|i| format!("{} at index {i}", e[i]))
+            .or_else(|| {
+                let m = mfa.as_ref()?;
+                let i = m.iter().position(|v| !v.is_finite())?;
+                Some(format!("{} in its mfa output (value {i})", m.iter().nth(i)?))
+            });
+        if let Some(at) = bad {
             return Err(Error::NonFinite(format!(
-                "{}: the prosody encoder produced {} at index {i} (its weights overflow f32)",
-                self.path.display(),
-                e[i]
+                "{}: the prosody encoder produced {at} (its weights overflow f32)",
+                self.path.display()
             )));
         }
-        Ok(e)
+        Ok((e, mfa))
+    }
+
+    /// The frame-feature set this model is conditioned on (`denoiser.frame_features`); `None`
+    /// for a model conditioned on the prosody vector only (MDM).
+    pub fn frame_features(&self) -> Result<Option<FrameFeatures>> {
+        FrameFeatures::parse(&self.config.denoiser.frame_features)
+    }
+
+    /// What conditions a window of `frames` motion frames: its prosody vector (`prosody`, when
+    /// given, else the encoder's on `samples_16k`) and, for a model with frame features, its
+    /// `[frames, frame_dim]` features ([`crate::frame_features`]) from `samples_16k`, which must
+    /// then be exactly the window's samples `[sample_of(start), sample_of(end))` (the Python
+    /// reference's `frame_features.of_audio` for a window at the start). One encoder pass gives
+    /// both the prosody vector and the `mfa` output; none runs when neither is needed (a
+    /// caller's prosody vector and no mfa features). A caller's prosody vector replaces only
+    /// the prosody vector: the frame features still come from `samples_16k`.
+    pub fn condition(&self, samples_16k: &[f32], frames: usize, prosody: Option<&Array1<f32>>) -> Result<Condition> {
+        let kind = self.frame_features()?;
+        let (e, mfa) = match (prosody, kind) {
+            (Some(e), k) if !k.is_some_and(FrameFeatures::needs_mfa) => (e.clone(), None),
+            (p, k) => {
+                let (own, mfa) = self.encode(samples_16k, k.is_some_and(FrameFeatures::needs_mfa))?;
+                (p.cloned().unwrap_or(own), mfa)
+            }
+        };
+        let frame_features = match kind {
+            Some(k) => Some(frame_features::features(
+                k,
+                samples_16k,
+                frames,
+                mfa.as_ref().map(|m| m.view()),
+            )?),
+            None => None,
+        };
+        Ok(Condition {
+            prosody: e,
+            frame_features,
+        })
+    }
+
+    /// The prosody vector of a style reference recording (the whole of it, at most
+    /// [`MAX_ENCODER_FRAMES`] fbank frames, checked from the header before decoding), for
+    /// [`GenerateOptions::prosody`]: motion then takes the reference's style while its timing
+    /// (and, for a model with frame features, every frame's features) comes from the speech.
+    /// Errors name the file.
+    pub fn style_vector(&self, input: &AudioInput<'_>, downmix: Downmix) -> Result<Array1<f32>> {
+        if let AudioInput::Path(p) = input {
+            let info = audio::probe_audio(p)?;
+            if let Some(n) = info.frames {
+                let n16 = (u128::from(n) * u128::from(audio::SAMPLE_RATE)).div_ceil(u128::from(info.sample_rate));
+                check_encoder_length(u64::try_from(n16).unwrap_or(u64::MAX)).map_err(|e| audio::naming(p, e))?;
+            }
+        }
+        let wave = load_16k(input, downmix)?;
+        match input {
+            AudioInput::Path(p) => self.prosody(&wave).map_err(|e| audio::naming(p, e)),
+            AudioInput::Samples { .. } => self.prosody(&wave),
+        }
     }
 
     /// Build the respaced schedule for these options (see [`GenerateOptions::steps`]): the
@@ -142,6 +240,29 @@ impl Model {
             (SamplerKind::Ddim { .. }, k) => Spacing::Ddim(k.unwrap_or(DEFAULT_DDIM_STEPS)),
         };
         SpacedSchedule::cosine(t, d.cosine_s, d.max_beta, &spacing)
+    }
+}
+
+/// What conditions one window ([`Model::condition`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Condition {
+    /// The prosody vector `[E]`.
+    pub prosody: Array1<f32>,
+    /// The window's frame features `[frames, frame_dim]` (models with frame features).
+    pub frame_features: Option<Array2<f32>>,
+}
+
+impl Condition {
+    /// The frame features repeated for a batch of `b` samples, `[b, frames, frame_dim]`.
+    pub(crate) fn frame_batch(&self, b: usize) -> Result<Option<Array3<f32>>> {
+        self.frame_features
+            .as_ref()
+            .map(|f| {
+                f.broadcast((b, f.nrows(), f.ncols()))
+                    .map(|v| v.to_owned())
+                    .ok_or_else(|| Error::Internal("frame features broadcast".into()))
+            })
+            .transpose()
     }
 }
 
@@ -210,7 +331,10 @@ pub struct GenerateOptions {
     /// Parts not given are drawn from `seed`.
     pub noise_x_t: Option<Array3<f32>>,
     pub noise_z: Option<Array4<f32>>,
-    /// Use this prosody vector `[E]` instead of running the encoder on the audio.
+    /// Use this prosody vector `[E]` instead of the encoder's on the audio (every window): e.g.
+    /// the style of a reference recording, [`Model::style_vector`]. For a model with frame
+    /// features it replaces only the prosody vector; the frame features (the timing) still come
+    /// from the speech.
     pub prosody: Option<Array1<f32>>,
     /// How multi-channel audio becomes mono.
     pub downmix: Downmix,
@@ -335,11 +459,17 @@ pub fn generate(
             None,
         );
     }
-    let prosody = match &opts.prosody {
-        Some(e) => e.clone(),
-        None => model.prosody(&wave)?,
+    // A model with frame features reads exactly its frames' samples [0, sample_of(N)); one
+    // without, the whole clip (as always).
+    let span = if model.frame_features()?.is_some() {
+        &wave[..(windowed::sample_of(frames, model) as usize).min(wave.len())]
+    } else {
+        &wave[..]
     };
+    let cond = model.condition(span, frames, opts.prosody.as_ref())?;
     let b = opts.num_samples;
+    let frame_batch = cond.frame_batch(b)?;
+    let prosody = cond.prosody;
     let prosody_batch = prosody
         .broadcast((b, prosody.len()))
         .ok_or_else(|| Error::Internal("prosody broadcast".into()))?
@@ -360,6 +490,7 @@ pub fn generate(
         noise: &noise,
         inpaint: None,
         observer: step_observer.as_ref().map(|o| o as &dyn crate::diffusion::StepObserver),
+        frame_features: frame_batch.as_ref().map(|f| f.view()),
     };
     let x0 = sampler.sample(&req)?;
     let data = denormalise(&x0, &model.motion_mean, &model.motion_std);
@@ -606,6 +737,76 @@ mod tests {
                 assert!(e.to_string().contains(&format!("at most {t}")), "{e}");
             }
         }
+    }
+
+    #[test]
+    fn style_vector_is_the_references_prosody_vector() {
+        let model = Model::load(fixtures_dir().join("model_tiny_frames.safetensors")).expect("load");
+        let reference: Vec<f32> = (0..33_075).map(|i| (i as f32 * 0.031).sin() * 0.2).collect();
+        let input = AudioInput::Samples {
+            samples: &reference,
+            sample_rate: 22_050,
+        };
+        let e = model.style_vector(&input, Downmix::Average).expect("style");
+        let r16 = load_16k(&input, Downmix::Average).expect("resample");
+        assert_eq!(
+            e,
+            model.prosody(&r16).expect("prosody"),
+            "the whole reference, at 16 kHz"
+        );
+        // From a file: the same vector; a missing or unreadable file is an error naming it.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let wav = dir.path().join("reference.wav");
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: 22_050,
+            bits_per_sample: 32,
+            sample_format: hound::SampleFormat::Float,
+        };
+        let mut w = hound::WavWriter::create(&wav, spec).expect("create");
+        reference.iter().for_each(|&v| w.write_sample(v).expect("write"));
+        w.finalize().expect("finalize");
+        assert_eq!(
+            model
+                .style_vector(&AudioInput::Path(&wav), Downmix::Average)
+                .expect("file"),
+            e
+        );
+        for bad in [dir.path().join("missing.wav"), dir.path().join("short.wav")] {
+            if bad.ends_with("short.wav") {
+                let mut w = hound::WavWriter::create(&bad, spec).expect("create");
+                (0..100).for_each(|_| w.write_sample(0.1f32).expect("write"));
+                w.finalize().expect("finalize");
+            }
+            let err = model
+                .style_vector(&AudioInput::Path(&bad), Downmix::Average)
+                .expect_err("must fail")
+                .to_string();
+            assert!(err.contains(&bad.display().to_string()), "{err}");
+        }
+        // As GenerateOptions::prosody: the motion's prosody vector is the reference's, the
+        // frame features still the speech's (`windowed` tests check every window's).
+        let speech: Vec<f32> = (0..9_000).map(|i| (i as f32 * 0.05).sin() * 0.3).collect();
+        let opts = GenerateOptions {
+            steps: Some(2),
+            prosody: Some(e.clone()),
+            ..GenerateOptions::default()
+        };
+        let speech_in = AudioInput::Samples {
+            samples: &speech,
+            sample_rate: 16_000,
+        };
+        let mut sampler = crate::diffusion::CpuSampler::new(&model.denoiser);
+        let m = generate(&model, &speech_in, &opts, &mut sampler).expect("generate");
+        assert_eq!(m.prosody, e);
+        let own = generate(
+            &model,
+            &speech_in,
+            &GenerateOptions { prosody: None, ..opts },
+            &mut sampler,
+        )
+        .expect("generate");
+        assert_ne!(own.data, m.data);
     }
 
     #[test]

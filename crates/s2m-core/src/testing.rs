@@ -216,6 +216,26 @@ pub fn denoiser_config(d: usize, heads: usize, layers: usize, ff: usize, prosody
         max_len: 5000,
         layer_norm_eps: 1e-5,
         attn_window: 0,
+        frame_features: String::new(),
+        frame_dim: 0,
+    }
+}
+
+/// [`denoiser_config`] with frame features `kind` ("energy" or "mfa+energy") of `frame_dim`
+/// values per frame (for "mfa+energy", the encoder's `channels[-1] + 2`).
+pub fn frame_denoiser_config(
+    d: usize,
+    heads: usize,
+    layers: usize,
+    ff: usize,
+    prosody: usize,
+    kind: &str,
+    frame_dim: usize,
+) -> DenoiserConfig {
+    DenoiserConfig {
+        frame_features: kind.into(),
+        frame_dim,
+        ..denoiser_config(d, heads, layers, ff, prosody)
     }
 }
 
@@ -310,7 +330,9 @@ impl Rng {
     }
 }
 
-/// A random MDM of `cfg`, built directly into the struct (PyTorch-like init scales).
+/// A random MDM of `cfg`, built directly into the struct (PyTorch-like init scales). With
+/// `cfg.frame_dim` > 0 it has `embed_frames`, drawn after every other layer (so the other
+/// weights are those of the same config without frame features).
 pub fn random_mdm(cfg: DenoiserConfig, seed: u64) -> Mdm {
     let mut r = Rng::new(seed);
     let (d, m, e, ff, eps) = (
@@ -335,19 +357,24 @@ pub fn random_mdm(cfg: DenoiserConfig, seed: u64) -> Mdm {
             norm2: r.norm(d, eps),
         })
         .collect();
+    let input_process = InputProcess {
+        pose_embedding: r.linear(m, d),
+    };
+    let embed_timestep = TimestepEmbedder {
+        time_embed_0: r.linear(d, d),
+        time_embed_2: r.linear(d, d),
+    };
+    let embed_prosody = r.linear(e, d);
+    let output_process = OutputProcess {
+        pose_final: r.linear(d, m),
+    };
     Mdm {
-        input_process: InputProcess {
-            pose_embedding: r.linear(m, d),
-        },
-        embed_timestep: TimestepEmbedder {
-            time_embed_0: r.linear(d, d),
-            time_embed_2: r.linear(d, d),
-        },
-        embed_prosody: r.linear(e, d),
+        input_process,
+        embed_timestep,
+        embed_prosody,
+        embed_frames: (cfg.frame_dim > 0).then(|| r.linear(cfg.frame_dim, d)),
         layers,
-        output_process: OutputProcess {
-            pose_final: r.linear(d, m),
-        },
+        output_process,
         pe: positional_encoding(cfg.max_len, d),
         cfg,
     }

@@ -16,7 +16,11 @@
 //! ```
 //!
 //! Each window is conditioned on the prosody vector of its own audio (a window's worth of
-//! style), and draws its noise from seed `seed + k·0x9E37_79B9_7F4A_7C15` (window 0 uses
+//! style) and, for a model with frame features, on the features of exactly its own frames'
+//! samples `[sample_of(start), sample_of(end))` (both from one encoder pass,
+//! [`crate::pipeline::Model::condition`]; a model without frame features reads its last
+//! window's audio to the end of the stream, as it always has), and draws its noise from seed
+//! `seed + k·0x9E37_79B9_7F4A_7C15` (window 0 uses
 //! `seed`, so audio that fits one window gives exactly [`crate::pipeline::generate`]'s
 //! single-window result). Memory is bounded by about two windows of 16 kHz audio plus one
 //! window of motion, however long the stream: [`Streamer::push`] takes audio as it arrives and
@@ -166,6 +170,8 @@ pub struct Streamer<'m> {
     observer: Option<Arc<dyn ProgressObserver>>,
     /// The first window's prosody vector (reported in [`crate::pipeline::Motion::prosody`]).
     first_prosody: Option<Array1<f32>>,
+    /// The model has frame features: every window reads exactly its frames' samples.
+    exact_spans: bool,
 }
 
 impl<'m> Streamer<'m> {
@@ -197,6 +203,7 @@ impl<'m> Streamer<'m> {
             done: false,
             observer: opts.observer.clone(),
             first_prosody: None,
+            exact_spans: model.frame_features()?.is_some(),
         })
     }
 
@@ -288,19 +295,18 @@ impl<'m> Streamer<'m> {
         let b = self.opts.num_samples;
         let frames = end - start;
         let k = self.schedule.len();
-        // Prosody of the window's own audio (the last one reads to the end of the stream).
-        let prosody = match &self.opts.prosody {
-            Some(e) => e.clone(),
-            None => {
-                let a = sample_of(start, model).saturating_sub(self.origin) as usize;
-                let z = if last {
-                    self.audio.len()
-                } else {
-                    (sample_of(end, model).saturating_sub(self.origin) as usize).min(self.audio.len())
-                };
-                model.prosody(&self.audio[a.min(z)..z])?
-            }
+        // The window's own audio: its frames' samples [sample_of(start), sample_of(end)); for a
+        // model without frame features the last window reads to the end of the stream (its
+        // prosody vector only, as it always has).
+        let a = sample_of(start, model).saturating_sub(self.origin) as usize;
+        let z = if last && !self.exact_spans {
+            self.audio.len()
+        } else {
+            (sample_of(end, model).saturating_sub(self.origin) as usize).min(self.audio.len())
         };
+        let cond = model.condition(&self.audio[a.min(z)..z], frames, self.opts.prosody.as_ref())?;
+        let frame_batch = cond.frame_batch(b)?;
+        let prosody = cond.prosody;
         if self.first_prosody.is_none() {
             self.first_prosody = Some(prosody.clone());
         }
@@ -354,6 +360,7 @@ impl<'m> Streamer<'m> {
                 eps: eps.view(),
             }),
             observer: step_observer.as_ref().map(|o| o as &dyn StepObserver),
+            frame_features: frame_batch.as_ref().map(|f| f.view()),
         };
         let mut x0 = sampler.sample(&req)?;
         if x0.dim() != (b, frames, dim) {
@@ -471,7 +478,7 @@ fn frames_of(n16: u64, model: &Model) -> usize {
 }
 
 /// First 16 kHz sample of motion frame `f`.
-fn sample_of(f: usize, model: &Model) -> u64 {
+pub(crate) fn sample_of(f: usize, model: &Model) -> u64 {
     (f as u128 * u128::from(audio::SAMPLE_RATE) / u128::from(model.config.motion.fps)) as u64
 }
 
@@ -516,4 +523,183 @@ pub fn collect(chunks: &[MotionChunk], batch: usize, dim: usize) -> Array3<f32> 
         out.slice_mut(s![.., c.start..c.start + len, ..]).assign(&c.data);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame_features;
+    use crate::testing::fixtures_dir;
+    use ndarray::Array2;
+
+    /// A sampler that records what each call (window) was given and returns zeros.
+    #[derive(Default)]
+    struct Spy {
+        /// Per call: N, the prosody rows `[B, E]`, the frame features `[B, N, frame_dim]`.
+        calls: Vec<(usize, Array2<f32>, Option<Array3<f32>>)>,
+    }
+
+    impl Sampler for Spy {
+        fn sample(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
+            self.calls.push((
+                req.frames,
+                req.prosody.to_owned(),
+                req.frame_features.map(|f| f.to_owned()),
+            ));
+            Ok(Array3::zeros((req.batch(), req.frames, 129)))
+        }
+    }
+
+    fn model(name: &str) -> Model {
+        Model::load(fixtures_dir().join(name)).expect("fixture model")
+    }
+
+    /// 69.2 frames of speech-like 16 kHz audio: windows of 20 overlapping by 6 are
+    /// [0, 20), [14, 34), [28, 48), [42, 62) and the last, [49, 69), plus samples past frame 69.
+    fn speech() -> Vec<f32> {
+        (0..36_923)
+            .map(|i| {
+                let t = i as f32 / 16_000.0;
+                let env = 0.5 + 0.5 * (2.0 * std::f32::consts::PI * 3.0 * t).sin();
+                env * (0.3 * (2.0 * std::f32::consts::PI * 140.0 * t).sin() + 0.1 * (i as f32 * 0.37).sin())
+            })
+            .collect()
+    }
+
+    const WINDOWS: [(usize, usize); 5] = [(0, 20), (14, 34), (28, 48), (42, 62), (49, 69)];
+
+    fn opts() -> GenerateOptions {
+        GenerateOptions {
+            steps: Some(2),
+            num_samples: 2,
+            window: WindowOptions {
+                window: Some(20),
+                overlap: 6,
+                crossfade: 3,
+            },
+            ..GenerateOptions::default()
+        }
+    }
+
+    /// The prosody vector and features of frames [s, e), computed directly on the whole
+    /// buffer's slice for them (`[sample_of(s), sample_of(e))`), not through the pipeline.
+    fn direct(model: &Model, wave: &[f32], (s, e): (usize, usize)) -> (Array1<f32>, Array2<f32>) {
+        let span = &wave[s * 16_000 / 30..e * 16_000 / 30];
+        let fbank = audio::fbank(span).unwrap();
+        let normed = audio::gcmvn(&fbank, &model.gcmvn_mean, &model.gcmvn_std);
+        let (prosody, mfa) = model
+            .prosody_encoder
+            .forward_with_mfa(&mut crate::ecapa_tdnn::EcapaWorkspace::new(), normed.view())
+            .unwrap();
+        let n = e - s;
+        let mut f = Array2::<f32>::zeros((n, mfa.nrows() + 2));
+        f.slice_mut(s![.., ..mfa.nrows()])
+            .assign(&frame_features::pool_fbank_frames(mfa.view(), n));
+        f.slice_mut(s![.., mfa.nrows()..])
+            .assign(&frame_features::energy(span, n));
+        (prosody, f)
+    }
+
+    /// Every window of a frame model is conditioned on exactly its own frames' samples.
+    /// (Planted once: reading each window's audio from `sample_of(start + 1)` to
+    /// `sample_of(end + 1)` in `Streamer::run_window` — a one-frame shift of its slice — fails
+    /// this test at window 0's features, frames [0, 20) read as [1, 21); the test of a model
+    /// without frame features below fails on it too, at window 0's prosody vector.)
+    #[test]
+    fn each_window_reads_exactly_its_own_frames() {
+        let model = model("model_tiny_frames.safetensors");
+        let wave = speech();
+        let input = crate::pipeline::AudioInput::Samples {
+            samples: &wave,
+            sample_rate: 16_000,
+        };
+        let mut spy = Spy::default();
+        crate::pipeline::generate(&model, &input, &opts(), &mut spy).unwrap();
+        assert_eq!(spy.calls.len(), WINDOWS.len());
+        for (k, ((n, prosody, feats), &(s, e))) in spy.calls.iter().zip(&WINDOWS).enumerate() {
+            assert_eq!(*n, e - s, "window {k}");
+            let (want_e, want_f) = direct(&model, &wave, (s, e));
+            let feats = feats.as_ref().expect("a frame model gets frame features");
+            assert_eq!(feats.dim(), (2, *n, 50), "window {k}");
+            for b in 0..2 {
+                assert_eq!(
+                    feats.index_axis(Axis(0), b),
+                    want_f,
+                    "window {k} ({s}..{e}) features, sample {b}"
+                );
+                assert_eq!(prosody.row(b), want_e, "window {k} ({s}..{e}) prosody, sample {b}");
+            }
+        }
+
+        // The same windows when the audio is pushed in odd-sized chunks.
+        let mut st = Streamer::new(&model, &opts()).unwrap();
+        let mut pushed = Spy::default();
+        let mut emit = |_: MotionChunk| Ok(());
+        for chunk in wave.chunks(777) {
+            st.push(chunk, &mut pushed, &mut emit).unwrap();
+        }
+        st.finish(&mut pushed, &mut emit).unwrap();
+        assert_eq!(pushed.calls, spy.calls);
+
+        // A caller's prosody vector replaces the prosody vector only.
+        let style = Array1::from_elem(16, 0.25f32);
+        let mut styled = Spy::default();
+        let o = GenerateOptions {
+            prosody: Some(style.clone()),
+            ..opts()
+        };
+        crate::pipeline::generate(&model, &input, &o, &mut styled).unwrap();
+        for (a, b) in styled.calls.iter().zip(&spy.calls) {
+            assert!(a.1.rows().into_iter().all(|r| r == style));
+            assert_eq!(a.2, b.2, "frame features still from the speech");
+        }
+
+        // One window: exactly [0, sample_of(N)), not the samples after the last whole frame.
+        let short = &wave[..15 * 16_000 / 30 + 500];
+        let mut one = Spy::default();
+        let input = crate::pipeline::AudioInput::Samples {
+            samples: short,
+            sample_rate: 16_000,
+        };
+        crate::pipeline::generate(&model, &input, &opts(), &mut one).unwrap();
+        let (want_e, want_f) = direct(&model, &wave, (0, 15));
+        assert_eq!(one.calls.len(), 1);
+        assert_eq!(one.calls[0].1.row(0), want_e);
+        assert_eq!(one.calls[0].2.as_ref().unwrap().index_axis(Axis(0), 1), want_f);
+    }
+
+    /// A model without frame features keeps its slices: each window's prosody vector from its
+    /// frames' samples, the last one's to the end of the stream (the partial frame included),
+    /// and one window's from the whole clip; no frame features.
+    #[test]
+    fn a_model_without_frame_features_reads_the_audio_as_before() {
+        let model = model("model_tiny.safetensors");
+        let wave = speech();
+        let input = crate::pipeline::AudioInput::Samples {
+            samples: &wave,
+            sample_rate: 16_000,
+        };
+        let mut spy = Spy::default();
+        crate::pipeline::generate(&model, &input, &opts(), &mut spy).unwrap();
+        assert_eq!(spy.calls.len(), WINDOWS.len());
+        for (k, ((_, prosody, feats), &(s, e))) in spy.calls.iter().zip(&WINDOWS).enumerate() {
+            assert!(feats.is_none());
+            let z = if k + 1 == WINDOWS.len() {
+                wave.len()
+            } else {
+                e * 16_000 / 30
+            };
+            let want = model.prosody(&wave[s * 16_000 / 30..z]).unwrap();
+            assert_eq!(prosody.row(0), want, "window {k}");
+        }
+        let short = &wave[..15 * 16_000 / 30 + 500];
+        let mut one = Spy::default();
+        let input = crate::pipeline::AudioInput::Samples {
+            samples: short,
+            sample_rate: 16_000,
+        };
+        crate::pipeline::generate(&model, &input, &opts(), &mut one).unwrap();
+        assert_eq!(one.calls[0].1.row(0), model.prosody(short).unwrap());
+        assert!(one.calls[0].2.is_none());
+    }
 }

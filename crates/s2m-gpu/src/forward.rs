@@ -9,6 +9,8 @@
 //! |---|---|---|
 //! | `x` | `[batch, frames, 129]` | host (x_T / forward input), then the step kernel in place |
 //! | `prosody` | `[seqs, E]` | host, once per call (zero rows = null condition) |
+//! | `feats` | `[batch·frames, frame_dim]` | host, once per call (frame features; models with `embed_frames` only) |
+//! | `femb` | `[batch·frames, d]` | embed_frames(feats), once per call (the plan's `per_call` launch) |
 //! | `z` | `[batch, frames, 129]` | host, once per step (portable noise) |
 //! | `step_params` | uniform `StepParams` | host, once per step |
 //! | `pe_t` | `[d]` | GPU copy of `pe[t]` at the start of each forward |
@@ -21,6 +23,12 @@
 //! | `tmp` | `[rows, d]` | out_proj / linear2 (the sub-layer output added by LayerNorm) |
 //! | `ff` | `[rows, ff]` | linear1 + GELU |
 //! | `x0` | `[rows, 129]` | poseFinal on every row (the condition-token rows are ignored) |
+//!
+//! Frame features (models with `embed_frames`): `femb` is computed once per call, not per step
+//! — the features do not change between steps — by [`Plan::per_call`], which the caller records
+//! ahead of the first forward (the sampler: at the head of the first step's submit). The embed
+//! kernel adds `femb` row `s·frames + n` to frame n of the conditional sequences s < batch and
+//! `embed_frames.bias` (what zero features give) to those of the unconditional half.
 
 use std::sync::Arc;
 
@@ -58,6 +66,9 @@ impl Shape {
 struct Sizes {
     x: usize,
     prosody: usize,
+    /// 0 for models without frame features (and `femb` too).
+    feats: usize,
+    femb: usize,
     pose: usize,
     pemb: usize,
     h: usize,
@@ -73,6 +84,8 @@ impl Sizes {
             // + the step kernel's overflow slot (step.wgsl).
             x: s.batch * s.frames * dim + 1,
             prosody: s.seqs * cfg.prosody_dim,
+            feats: s.batch * s.frames * cfg.frame_dim,
+            femb: if cfg.frame_dim > 0 { s.batch * s.frames * d } else { 0 },
             pose: s.batch * s.frames * d,
             pemb: s.seqs * d,
             h: rows * d,
@@ -83,11 +96,14 @@ impl Sizes {
     }
 
     /// Every activation buffer [`Buffers::new`] allocates from these sizes, with its name and
-    /// element count (`z` has `x`'s size; `attn` and `tmp` have `h`'s).
-    fn buffers(&self) -> [(&'static str, usize); 11] {
+    /// element count (`z` has `x`'s size; `attn` and `tmp` have `h`'s; `feats` and `femb` are
+    /// allocated only when non-empty).
+    fn buffers(&self) -> [(&'static str, usize); 13] {
         [
             ("x", self.x),
             ("prosody", self.prosody),
+            ("feats", self.feats),
+            ("femb", self.femb),
             ("z", self.x),
             ("pose", self.pose),
             ("pemb", self.pemb),
@@ -121,6 +137,8 @@ impl Sizes {
     fn fits(&self, cap: &Sizes) -> bool {
         self.x <= cap.x
             && self.prosody <= cap.prosody
+            && self.feats <= cap.feats
+            && self.femb <= cap.femb
             && self.pose <= cap.pose
             && self.pemb <= cap.pemb
             && self.h <= cap.h
@@ -133,6 +151,8 @@ impl Sizes {
         Sizes {
             x: self.x.max(o.x),
             prosody: self.prosody.max(o.prosody),
+            feats: self.feats.max(o.feats),
+            femb: self.femb.max(o.femb),
             pose: self.pose.max(o.pose),
             pemb: self.pemb.max(o.pemb),
             h: self.h.max(o.h),
@@ -143,12 +163,21 @@ impl Sizes {
     }
 }
 
+/// The frame-feature buffers of a model with `embed_frames` (see the module table).
+#[derive(Debug)]
+pub struct FrameBuffers {
+    pub feats: wgpu::Buffer,
+    pub femb: wgpu::Buffer,
+}
+
 /// Preallocated activation buffers (see the module table).
 #[derive(Debug)]
 pub struct Buffers {
     cap: Sizes,
     pub x: wgpu::Buffer,
     pub prosody: wgpu::Buffer,
+    /// `None` for models without frame features.
+    pub frame_features: Option<FrameBuffers>,
     pub z: wgpu::Buffer,
     pub step_params: wgpu::Buffer,
     pub pe_t: wgpu::Buffer,
@@ -171,6 +200,10 @@ impl Buffers {
         Self {
             x: z("x", cap.x),
             prosody: z("prosody", cap.prosody),
+            frame_features: (cap.femb > 0).then(|| FrameBuffers {
+                feats: z("frame features", cap.feats),
+                femb: z("frame emb", cap.femb),
+            }),
             z: z("z", cap.x),
             step_params: ctx.uniform("step params", &StepParams::default()),
             pe_t: z("pe[t]", d),
@@ -189,10 +222,17 @@ impl Buffers {
     }
 }
 
-/// The recorded launches for one shape: the forward, then (last) the CFG + step update.
+/// The recorded launches for one shape: the forward, then (last) the CFG + step update; and
+/// the launches run once per call, before the first forward.
 #[derive(Debug)]
 pub struct Plan {
     pub shape: Shape,
+    /// Once per call (empty for models without frame features): `embed_frames` of the
+    /// conditional sequences' frame features into `femb`. Recorded ahead of the first forward
+    /// ([`GpuDenoiser::encode_per_call`]), not replayed per step.
+    pub per_call: Vec<Dispatch>,
+    /// FLOPs of `per_call`.
+    pub per_call_flops: f64,
     pub dispatches: Vec<Dispatch>,
     /// Number of leading dispatches that make up the denoiser forward.
     pub forward_len: usize,
@@ -292,7 +332,7 @@ fn check_limits(cfg: &DenoiserConfig, shape: Shape, limits: &wgpu::Limits, tile:
     }
     // matmuls: (ceil(n / BN), ceil(m / BM), 1) for every Linear of the plan
     let matmuls = [
-        (shape.batch * shape.frames, d), // poseEmbedding
+        (shape.batch * shape.frames, d), // poseEmbedding, embed_frames
         (1, d),                          // time_embed.0 / .2
         (shape.seqs, d),                 // embed_prosody
         (rows, 3 * d),                   // in_proj
@@ -336,6 +376,29 @@ fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result
         costs: Vec::new(),
         uniforms: Vec::new(),
     };
+    // Once per call: the frame embedding of the B conditional sequences (the unconditional
+    // half reads embed_frames.bias in the embed kernel). Moved out of the per-step list below.
+    let frames = match (&m.embed_frames, &b.frame_features) {
+        (Some(ef), Some(fb)) => Some((ef, fb)),
+        (None, None) => None,
+        _ => {
+            return Err(Error::InvalidArgument(
+                "frame-feature buffers do not match the model".into(),
+            ));
+        }
+    };
+    if let Some((ef, fb)) = frames {
+        bl.linear(
+            "embed_frames",
+            &fb.feats,
+            ef,
+            &fb.femb,
+            shape.batch * shape.frames,
+            Act::None,
+        );
+    }
+    let per_call = std::mem::take(&mut bl.dispatches);
+    let per_call_flops = std::mem::take(&mut bl.costs).iter().map(|c| c.1).sum();
     bl.linear(
         "poseEmbedding",
         &b.x,
@@ -360,14 +423,25 @@ fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result
         frames: shape.frames as u32,
         d: d as u32,
     };
-    bl.push(
-        "embed+pe",
-        0.0,
-        Kernel::Embed,
-        &ep,
-        &[&b.pose, &b.temb, &b.pemb, &m.pe, &b.h],
-        flat_groups(rows * d, FLAT_WG),
-    );
+    let groups = flat_groups(rows * d, FLAT_WG);
+    match frames {
+        None => bl.push(
+            "embed+pe",
+            0.0,
+            Kernel::Embed { frames: false },
+            &ep,
+            &[&b.pose, &b.temb, &b.pemb, &m.pe, &b.h],
+            groups,
+        ),
+        Some((ef, fb)) => bl.push(
+            "embed+frames+pe",
+            0.0,
+            Kernel::Embed { frames: true },
+            &ep,
+            &[&b.pose, &b.temb, &b.pemb, &m.pe, &b.h, &fb.femb, &ef.b],
+            groups,
+        ),
+    }
     for l in &m.layers {
         bl.linear("in_proj", &b.h, &l.in_proj, &b.qkv, rows, Act::None);
         let ap = AttentionParams {
@@ -410,11 +484,22 @@ fn build_plan(ctx: &GpuContext, m: &GpuMdm, b: &Buffers, shape: Shape) -> Result
     bl.costs.push(("cfg+step", 0.0));
     Ok(Plan {
         shape,
+        per_call,
+        per_call_flops,
         dispatches: bl.dispatches,
         forward_len,
         forward_flops,
         costs: bl.costs,
         _uniforms: bl.uniforms,
+    })
+}
+
+/// The error for frame features of the wrong shape, or given to / missing for the wrong model.
+fn frame_shape_error(got: Option<Vec<usize>>, batch: usize, frames: usize, frame_dim: usize) -> Error {
+    Error::InvalidArgument(match (got, frame_dim) {
+        (Some(s), 0) => format!("frame features {s:?} given, but the model takes none (frame_dim 0)"),
+        (None, fd) => format!("the model takes frame features [{batch}, {frames}, {fd}]; none given"),
+        (Some(s), fd) => format!("frame features have shape {s:?}, expected [{batch}, {frames}, {fd}]"),
     })
 }
 
@@ -509,6 +594,20 @@ impl GpuDenoiser {
         }
     }
 
+    /// Record the plan's once-per-call launches ([`Plan::per_call`]: the frame embedding of a
+    /// model with frame features; nothing otherwise) into `encoder`, ahead of the first
+    /// [`Self::encode`] after the frame features were written.
+    pub fn encode_per_call(&self, encoder: &mut wgpu::CommandEncoder) -> Result<()> {
+        let ws = self
+            .ws
+            .as_ref()
+            .ok_or_else(|| Error::InvalidArgument("encode before ensure".into()))?;
+        if !ws.plan.per_call.is_empty() {
+            self.ctx.kernels().encode(encoder, &ws.plan.per_call);
+        }
+        Ok(())
+    }
+
     /// Record one forward at original timestep `t` (copy `pe[t]`, then the forward launches,
     /// plus the step launch when `with_step`) into `encoder`.
     pub fn encode(&self, encoder: &mut wgpu::CommandEncoder, t: usize, with_step: bool) -> Result<()> {
@@ -533,17 +632,37 @@ impl GpuDenoiser {
         Ok(())
     }
 
-    /// Write the forward inputs: `x [batch, N, 129]` and the sequences' prosody rows.
-    pub fn write_inputs(&self, x: &[f32], prosody: &[f32]) -> Result<()> {
+    /// Write the forward inputs: `x [batch, N, 129]`, the sequences' prosody rows and, for a
+    /// model with frame features, the raw features `[batch, N, frame_dim]` of the batch (the
+    /// conditional sequences'; required exactly then).
+    pub fn write_inputs(&self, x: &[f32], prosody: &[f32], feats: Option<&[f32]>) -> Result<()> {
         let ws = self
             .ws
             .as_ref()
             .ok_or_else(|| Error::InvalidArgument("write before ensure".into()))?;
+        let shape = ws.plan.shape;
+        let frame_dim = self.model.cfg.frame_dim;
+        let fb = match (&ws.buffers.frame_features, feats) {
+            (Some(fb), Some(f)) if f.len() == shape.batch * shape.frames * frame_dim => Some((fb, f)),
+            (None, None) => None,
+            (_, f) => {
+                return Err(Error::InvalidArgument(format!(
+                    "frame features: {} values given, expected {} ([{}, {}, {frame_dim}])",
+                    f.map_or(0, <[f32]>::len),
+                    shape.batch * shape.frames * frame_dim,
+                    shape.batch,
+                    shape.frames
+                )));
+            }
+        };
         let q = self.ctx.queue();
         q.write_buffer(&ws.buffers.x, 0, bytemuck::cast_slice(x));
         // Zero the step kernel's overflow slot right after x (step.wgsl).
         q.write_buffer(&ws.buffers.x, (x.len() * 4) as u64, bytemuck::bytes_of(&0f32));
         q.write_buffer(&ws.buffers.prosody, 0, bytemuck::cast_slice(prosody));
+        if let Some((fb, f)) = fb {
+            q.write_buffer(&fb.feats, 0, bytemuck::cast_slice(f));
+        }
         Ok(())
     }
 
@@ -570,8 +689,24 @@ impl GpuDenoiser {
     }
 
     /// x0̂ = denoiser(x_t, t, prosody) for `x_t [B, N, 129]`, `prosody [B, E]` (B sequences,
-    /// no CFG duplication): the same contract as [`Mdm::forward`].
+    /// no CFG duplication) of a model without frame features: the same contract as
+    /// [`Mdm::forward`].
     pub fn forward(&mut self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
+        self.forward_with_frame_features(x_t, t, prosody, None)
+    }
+
+    /// [`Self::forward`] for a model with frame features: `frames [B, N, frame_dim]` are the
+    /// sequences' RAW features (required exactly for such a model, `None` otherwise), embedded
+    /// on the device by `embed_frames` (a null sequence has zero prosody and zero features, so
+    /// its frames get `embed_frames.bias`). The CPU equivalent is
+    /// `Mdm::forward_with_frames(x_t, t, prosody, Some(Mdm::frame_embedding(frames)))`.
+    pub fn forward_with_frame_features(
+        &mut self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+        frames: Option<ArrayView3<'_, f32>>,
+    ) -> Result<Array3<f32>> {
         let (b, n, dim) = x_t.dim();
         let cfg = &self.model.cfg;
         if dim != cfg.motion_dim || prosody.dim() != (b, cfg.prosody_dim) {
@@ -583,7 +718,13 @@ impl GpuDenoiser {
                 cfg.prosody_dim
             )));
         }
-        if !x_t.iter().chain(prosody.iter()).all(|v| v.is_finite()) {
+        match (frames, cfg.frame_dim) {
+            (None, 0) => {}
+            (Some(f), fd) if fd > 0 && f.dim() == (b, n, fd) => {}
+            (f, fd) => return Err(frame_shape_error(f.map(|f| f.shape().to_vec()), b, n, fd)),
+        }
+        let feats = frames.iter().flat_map(|f| f.iter());
+        if !x_t.iter().chain(prosody.iter()).chain(feats).all(|v| v.is_finite()) {
             return Err(Error::Core(s2m_core::Error::NonFinite("denoiser input".into())));
         }
         let shape = Shape {
@@ -594,12 +735,14 @@ impl GpuDenoiser {
         self.ensure(shape)?;
         let x: Vec<f32> = x_t.iter().copied().collect();
         let p: Vec<f32> = prosody.iter().copied().collect();
-        self.write_inputs(&x, &p)?;
+        let f: Option<Vec<f32>> = frames.map(|f| f.iter().copied().collect());
+        self.write_inputs(&x, &p, f.as_deref())?;
         self.ctx.scoped("denoiser forward", || -> Result<()> {
             let mut enc = self
                 .ctx
                 .device()
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("forward") });
+            self.encode_per_call(&mut enc)?;
             self.encode(&mut enc, t, false)?;
             self.ctx.submit(enc.finish());
             Ok(())
@@ -639,7 +782,7 @@ impl GpuDenoiser {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use s2m_core::testing::denoiser_config;
+    use s2m_core::testing::{denoiser_config, frame_denoiser_config};
 
     fn shape(batch: usize, guided: bool, frames: usize) -> Shape {
         Shape {
@@ -673,6 +816,12 @@ mod tests {
         let cfg = denoiser_config(512, 4, 1, 4096, 16);
         let e = check_limits(&cfg, shape(5, true, 1000), &limits, MatmulTile::LARGE).unwrap_err();
         assert!(e.to_string().contains("buffer ff"), "{e}");
+        // frame features: feats is the largest (300 frames × 200 000 values × 4 = 240 MB)
+        let cfg = frame_denoiser_config(32, 2, 1, 64, 16, "mfa+energy", 200_000);
+        let e = check_limits(&cfg, shape(1, true, 300), &limits, MatmulTile::LARGE).unwrap_err();
+        assert!(e.to_string().contains("buffer feats"), "{e}");
+        let cfg = frame_denoiser_config(32, 2, 1, 64, 16, "mfa+energy", 50);
+        assert!(check_limits(&cfg, shape(1, true, 300), &limits, MatmulTile::LARGE).is_ok());
     }
 
     #[test]

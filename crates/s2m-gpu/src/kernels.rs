@@ -324,7 +324,11 @@ pub enum Kernel {
         resident: bool,
     },
     LayerNorm,
-    Embed,
+    /// `embed.wgsl`: `frames` = `main_frames` (adds the frame embedding, for models with frame
+    /// features; two more bindings), else `main` (MDM's input sequence).
+    Embed {
+        frames: bool,
+    },
     Step,
     /// `activations.wgsl` (feature `testing`: the parity tests' element-wise erf/GELU/SiLU).
     #[cfg(feature = "testing")]
@@ -384,6 +388,8 @@ pub struct Kernels {
     layernorm: wgpu::ComputePipeline,
     embed_fam: Family,
     embed: wgpu::ComputePipeline,
+    embed_frames_fam: Family,
+    embed_frames: wgpu::ComputePipeline,
     step_fam: Family,
     step: wgpu::ComputePipeline,
     #[cfg(feature = "testing")]
@@ -529,6 +535,9 @@ impl Kernels {
         let (embed_fam, pl) = family(device, "embed", &[Read, Read, Read, Read, ReadWrite]);
         let m = shaders::EMBED.module(device);
         let embed = pipeline(device, &pl, &m, "embed", "main", &flat);
+        let storages = [Read, Read, Read, Read, ReadWrite, Read, Read];
+        let (embed_frames_fam, pl) = family(device, "embed+frames", &storages);
+        let embed_frames = pipeline(device, &pl, &m, "embed+frames", "main_frames", &flat);
 
         let (step_fam, pl) = family(device, "step", &[Read, Read, ReadWrite]);
         let m = shaders::STEP.module(device);
@@ -544,6 +553,8 @@ impl Kernels {
             layernorm,
             embed_fam,
             embed,
+            embed_frames_fam,
+            embed_frames,
             step_fam,
             step,
             #[cfg(feature = "testing")]
@@ -574,7 +585,8 @@ impl Kernels {
             }
             Kernel::Attention { resident } => &self.attention[usize::from(resident)],
             Kernel::LayerNorm => &self.layernorm,
-            Kernel::Embed => &self.embed,
+            Kernel::Embed { frames: false } => &self.embed,
+            Kernel::Embed { frames: true } => &self.embed_frames,
             Kernel::Step => &self.step,
             #[cfg(feature = "testing")]
             Kernel::Erf => &self.test.erf,
@@ -592,7 +604,8 @@ impl Kernels {
             Kernel::Matmul { .. } => &self.matmul_fam.layout,
             Kernel::Attention { .. } => &self.attention_fam.layout,
             Kernel::LayerNorm => &self.layernorm_fam.layout,
-            Kernel::Embed => &self.embed_fam.layout,
+            Kernel::Embed { frames: false } => &self.embed_fam.layout,
+            Kernel::Embed { frames: true } => &self.embed_frames_fam.layout,
             Kernel::Step => &self.step_fam.layout,
             #[cfg(feature = "testing")]
             Kernel::Erf | Kernel::Gelu | Kernel::Silu => &self.test.act_fam.layout,

@@ -1,11 +1,14 @@
 //! [`GpuSampler`]: the guided sampling loop on the device.
 //!
-//! Per call: upload the prosody rows `[e_0 … e_{B-1}, 0 … 0]` and x_T once; per kept step j
+//! Per call: upload the prosody rows `[e_0 … e_{B-1}, 0 … 0]`, x_T and (models with frame
+//! features) the batch's frame features `[B, N, frame_dim]` once; per kept step j
 //! (noisiest first) write two things with `queue.write_buffer` — nothing else crosses the
 //! bus — the step's f32 scalars ([`s2m_core::diffusion::step::coefs`], the same values the CPU
 //! uses), and the step's noise z generated on the host by the portable generator into a
 //! reused Vec (so the same seed gives the same motion on CPU and GPU); then ONE submit
-//! holding `pe[t]` copy → forward over 2B sequences (cond and uncond batched) → CFG + step.
+//! holding `pe[t]` copy → forward over 2B sequences (cond and uncond batched) → CFG + step;
+//! the first step's submit starts with the frame embedding (`embed_frames` of the features,
+//! computed once per call: the unconditional half takes its bias, as zero features would).
 //! With inpainting (windowed generation), each step also writes the pinned frames of x, noised
 //! to the step's level (a few KB). One readback at the end. At most two steps are in flight (the host waits on step j-2), which
 //! bounds the staging memory of the writes without stalling the device.
@@ -49,6 +52,8 @@ pub struct GpuSampler {
     /// Host staging for x_T and each step's z, `[B, N, 129]`, reused across steps and calls.
     host: Vec<f32>,
     prosody: Vec<f32>,
+    /// Host staging for the frame features `[B, N, frame_dim]` (frame models), reused.
+    feats: Vec<f32>,
     /// Host staging for one sample's inpainted frames, reused.
     pinned: Vec<f32>,
 }
@@ -61,6 +66,7 @@ impl GpuSampler {
             stats: SampleStats::default(),
             host: Vec::new(),
             prosody: Vec::new(),
+            feats: Vec::new(),
             pinned: Vec::new(),
         })
     }
@@ -101,13 +107,14 @@ impl GpuSampler {
         for (b, zb) in self.host.chunks_exact_mut(frames * dim).enumerate() {
             noise.z_for(b, j, schedule.len(), zb)?;
         }
-        self.submit_step(&params, schedule.timesteps[j])?;
+        self.submit_step(&params, schedule.timesteps[j], false)?;
         self.den.context().wait()
     }
 
     /// Write the step uniform and `self.host` as z, then record and submit one step
-    /// (`pe[t]` copy → forward → CFG + update) in ONE submit.
-    fn submit_step(&self, params: &StepParams, t: usize) -> Result<wgpu::SubmissionIndex> {
+    /// (`pe[t]` copy → forward → CFG + update) in ONE submit; `first` (the call's first step)
+    /// records the once-per-call launches (the frame embedding) ahead of it in that submit.
+    fn submit_step(&self, params: &StepParams, t: usize, first: bool) -> Result<wgpu::SubmissionIndex> {
         let ws = self
             .den
             .workspace()
@@ -120,6 +127,9 @@ impl GpuSampler {
             let mut enc = ctx
                 .device()
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("step") });
+            if first {
+                self.den.encode_per_call(&mut enc)?;
+            }
             self.den.encode(&mut enc, t, true)?;
             Ok(ctx.submit(enc.finish()))
         })?
@@ -127,7 +137,7 @@ impl GpuSampler {
 
     fn run(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
         let cfg = self.den.model().cfg.clone();
-        req.validate(cfg.motion_dim, cfg.prosody_dim)?;
+        req.validate_with_frames(cfg.motion_dim, cfg.prosody_dim, cfg.frame_dim)?;
         let dim = cfg.motion_dim;
         let (batch, frames, steps) = (req.batch(), req.frames, req.schedule.len());
         if let Some(&t) = req.schedule.timesteps.iter().find(|&&t| t >= self.den.model().pe_rows) {
@@ -144,7 +154,15 @@ impl GpuSampler {
         let shape = Shape { batch, seqs, frames };
         let allocated = self.den.ensure(shape)?;
 
-        // Once per call: prosody rows (zeros for the null condition) and x_T.
+        // Once per call: prosody rows (zeros for the null condition), the frame features of the
+        // conditional sequences (the null half's frame embedding is embed_frames.bias) and x_T.
+        // (validate_with_frames checked them: [B, N, frame_dim], finite, present exactly for a
+        // model with frame features.)
+        self.feats.clear();
+        if let Some(f) = req.frame_features {
+            self.feats.extend(f.iter().copied());
+        }
+        let feats = req.frame_features.is_some().then_some(&self.feats[..]);
         self.prosody.clear();
         self.prosody.extend(req.prosody.iter().copied());
         self.prosody.resize(seqs * cfg.prosody_dim, 0.0);
@@ -152,7 +170,7 @@ impl GpuSampler {
         for (b, xb) in self.host.chunks_exact_mut(per).enumerate() {
             req.noise.x_t_into(b, xb)?;
         }
-        self.den.write_inputs(&self.host, &self.prosody)?;
+        self.den.write_inputs(&self.host, &self.prosody, feats)?;
         let mut stats = SampleStats {
             steps,
             allocated,
@@ -181,7 +199,7 @@ impl GpuSampler {
                     self.den.write_x_at(b * per, &self.pinned)?;
                 }
             }
-            let index = self.submit_step(&params, t)?;
+            let index = self.submit_step(&params, t, j + 1 == steps)?;
             let n = ctx.counters().submits - before_step;
             stats.max_submits_per_step = stats.max_submits_per_step.max(n);
             // Throttle: keep at most two steps queued.

@@ -96,6 +96,9 @@ pub struct GpuMdm {
     pub time_embed_0: GpuLinear,
     pub time_embed_2: GpuLinear,
     pub embed_prosody: GpuLinear,
+    /// `embed_frames` (frame-level speech conditioning, ours): present only for models with
+    /// frame features (`frame_dim` > 0); its bias is also the null half's frame embedding.
+    pub embed_frames: Option<GpuLinear>,
     pub layers: Vec<GpuLayer>,
     pub pose_final: GpuLinear,
     /// `[pe_rows, d]`, the same table as [`Mdm::pe`].
@@ -117,6 +120,13 @@ impl GpuMdm {
                 cfg.num_heads
             )));
         }
+        let frame_in = mdm.embed_frames.as_ref().map_or(0, |l| l.weight.ncols());
+        if frame_in != cfg.frame_dim {
+            return Err(Error::InvalidArgument(format!(
+                "embed_frames takes {frame_in} values per frame, denoiser.frame_dim is {}",
+                cfg.frame_dim
+            )));
+        }
         let head_dim = d / cfg.num_heads;
         if head_dim > MAX_HEAD_DIM {
             return Err(Error::Unsupported(format!(
@@ -124,7 +134,8 @@ impl GpuMdm {
             )));
         }
         let max_binding = ctx.device().limits().max_storage_buffer_binding_size;
-        let largest = [mdm.pe.len(), 3 * d * d, cfg.ff_size * d]
+        let frame_weight = mdm.embed_frames.as_ref().map_or(0, |l| l.weight.len());
+        let largest = [mdm.pe.len(), 3 * d * d, cfg.ff_size * d, frame_weight]
             .into_iter()
             .max()
             .unwrap_or(0) as u64
@@ -167,6 +178,11 @@ impl GpuMdm {
                 time_embed_0: GpuLinear::upload(ctx, "embed_timestep.time_embed.0", &mdm.embed_timestep.time_embed_0)?,
                 time_embed_2: GpuLinear::upload(ctx, "embed_timestep.time_embed.2", &mdm.embed_timestep.time_embed_2)?,
                 embed_prosody: GpuLinear::upload(ctx, "embed_prosody", &mdm.embed_prosody)?,
+                embed_frames: mdm
+                    .embed_frames
+                    .as_ref()
+                    .map(|l| GpuLinear::upload(ctx, "embed_frames", l))
+                    .transpose()?,
                 layers,
                 pose_final: GpuLinear::upload(ctx, "output_process.poseFinal", &mdm.output_process.pose_final)?,
                 pe: ctx.storage_init("pe", &pe),

@@ -17,7 +17,8 @@ use s2m_core::diffusion::{CpuSampler, Noise, SampleRequest, Sampler, SamplerKind
 use s2m_core::mdm::Mdm;
 use s2m_core::ops;
 use s2m_core::testing::{
-    Rng, Tolerance, assert_close, assert_nmse, assert_rel_l2, denoiser_config, diff, fixtures_dir, random_mdm,
+    Rng, Tolerance, assert_close, assert_nmse, assert_rel_l2, denoiser_config, diff, fixtures_dir,
+    frame_denoiser_config, random_mdm,
 };
 use s2m_gpu::kernels::{Act, Kernel, StepParams};
 use s2m_gpu::{AdapterPolicy, GpuContext, GpuDenoiser, GpuSampler, shaders};
@@ -256,7 +257,9 @@ const OP_BAR: f64 = 1e-11;
 
 /// GPU-vs-CPU regression bar for whole guided samples (NMSE). SPEC §9's contract is 1e-6;
 /// lavapipe measures ≤ 2.2e-12 (DDIM-10 with CFG 2.5; DDPM-50 1.1e-12): the loop compounds the
-/// per-step rounding.
+/// per-step rounding. With frame features ≤ 3.0e-11 (DDPM-50, CFG 2.5, features of unit scale):
+/// the frame embedding's own matmul rounding (GPU and CPU sum in other orders) enters every
+/// step; with zero features (the embedding is then exactly the bias on both) it is 3.3e-12.
 const SAMPLE_BAR: f64 = 1e-10;
 
 /// [`assert_nmse`] that also prints the measured NMSE and max abs error (for the report).
@@ -545,6 +548,7 @@ fn ddim_cfg_request<'a>(
         noise,
         inpaint: None,
         observer: None,
+        frame_features: None,
     }
 }
 
@@ -701,6 +705,206 @@ fn bad_requests_are_errors_not_panics() {
     assert!(GpuDenoiser::new(Arc::clone(&ctx), &wide).is_err());
 }
 
+// ---------------------------------------------------------------- frame features (ours)
+
+/// A random model with frame features (`embed_frames`, Linear(frame_dim, d)): "energy" (2
+/// values a frame) or "mfa+energy" (here a 48-channel encoder's 48 + 2).
+fn frame_mdm(d: usize, heads: usize, layers: usize, kind: &str, seed: u64) -> Mdm {
+    let frame_dim = if kind == "energy" { 2 } else { 50 };
+    let mdm = random_mdm(
+        frame_denoiser_config(d, heads, layers, 2 * d, 16, kind, frame_dim),
+        seed,
+    );
+    assert!(mdm.embed_frames.is_some());
+    mdm
+}
+
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn frame_feature_forward_matches_mdm() {
+    let (_g, ctx) = gpu("frame_feature_forward_matches_mdm");
+    // (d, heads, layers, kind, batch, frames): both feature sets; 70 frames = 71 keys (> 64);
+    // the last sequence of each batch is a null one (zero prosody, zero features: its frames
+    // get embed_frames.bias)
+    let cases = [(32, 2, 2, "energy", 2, 12), (48, 3, 1, "mfa+energy", 3, 70)];
+    for (i, &(d, heads, layers, kind, b, n)) in cases.iter().enumerate() {
+        let mdm = frame_mdm(d, heads, layers, kind, 40 + i as u64);
+        let fd = mdm.cfg.frame_dim;
+        let mut r = Rng::new(50 + i as u64);
+        let x_t = r.a3(b, n, 129, 1.0);
+        let mut prosody = r.a2(b, 16, 0.3);
+        prosody.row_mut(b - 1).fill(0.0);
+        let mut feats = r.a3(b, n, fd, 1.0);
+        feats.index_axis_mut(Axis(0), b - 1).fill(0.0);
+        let femb = mdm.frame_embedding(feats.view()).unwrap();
+        let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+        for t in [0usize, 517, 999] {
+            let want = mdm
+                .forward_with_frames(x_t.view(), t, prosody.view(), Some(femb.view()))
+                .unwrap();
+            let got = den
+                .forward_with_frame_features(x_t.view(), t, prosody.view(), Some(feats.view()))
+                .unwrap();
+            // NMSE ≤ OP_BAR, as the forward without frame features
+            nmse_arrays(&format!("frame forward {kind} d{d} n{n} t{t}"), &got, &want, OP_BAR);
+        }
+        // The features reach the output: other features give another x0̂ (far beyond the bar).
+        let other = r.a3(b, n, fd, 1.0);
+        let moved = den
+            .forward_with_frame_features(x_t.view(), 517, prosody.view(), Some(other.view()))
+            .unwrap();
+        let base = den
+            .forward_with_frame_features(x_t.view(), 517, prosody.view(), Some(feats.view()))
+            .unwrap();
+        let d = diff(moved.as_slice().unwrap(), base.as_slice().unwrap());
+        assert!(d.nmse > 1e-4, "{kind}: the frame features do not move x0̂: {d:?}");
+        // A frame model needs its features, of the right shape.
+        let e = den.forward(x_t.view(), 517, prosody.view()).unwrap_err();
+        assert!(e.to_string().contains("none given"), "{e}");
+        let short = r.a3(b, n, fd - 1, 1.0);
+        let e = den
+            .forward_with_frame_features(x_t.view(), 517, prosody.view(), Some(short.view()))
+            .unwrap_err();
+        assert!(e.to_string().contains(&format!("expected [{b}, {n}, {fd}]")), "{e}");
+    }
+    // ... and a model without them takes none.
+    let mdm = random_mdm(denoiser_config(32, 2, 1, 64, 16), 45);
+    let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+    let (x_t, prosody, feats) = (
+        Array3::<f32>::zeros((1, 4, 129)),
+        Array2::<f32>::zeros((1, 16)),
+        Array3::<f32>::zeros((1, 4, 2)),
+    );
+    let e = den
+        .forward_with_frame_features(x_t.view(), 0, prosody.view(), Some(feats.view()))
+        .unwrap_err();
+    assert!(e.to_string().contains("takes none"), "{e}");
+}
+
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn frame_feature_samples_match_cpu_sampler() {
+    let (_g, ctx) = gpu("frame_feature_samples_match_cpu_sampler");
+    // Guided runs put the frame embedding on the conditional sequences and embed_frames.bias on
+    // the unconditional ones (the device computes the first once per call, the kernel reads the
+    // second); the unguided one has no unconditional half.
+    let cases = [
+        SampleCase {
+            name: "frames ddim10 eta0 cfg2.5",
+            spacing: "ddim10",
+            kind: SamplerKind::Ddim { eta: 0.0 },
+            guidance: 2.5,
+            batch: 2,
+        },
+        SampleCase {
+            name: "frames ddpm50 cfg2.5",
+            spacing: "50",
+            kind: SamplerKind::Ddpm,
+            guidance: 2.5,
+            batch: 1,
+        },
+        SampleCase {
+            name: "frames ddim10 eta0.5 no-cfg",
+            spacing: "ddim10",
+            kind: SamplerKind::Ddim { eta: 0.5 },
+            guidance: 1.0,
+            batch: 2,
+        },
+    ];
+    for (kind, frames, seed) in [("mfa+energy", 12, 60u64), ("energy", 17, 61)] {
+        let mdm = frame_mdm(32, 2, 2, kind, seed);
+        let mut gpu_s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+        let mut r = Rng::new(seed + 10);
+        for c in &cases {
+            let sched = schedule(c.spacing);
+            let prosody = r.a2(c.batch, 16, 0.3);
+            let feats = r.a3(c.batch, frames, mdm.cfg.frame_dim, 1.0);
+            let noise = Noise::from_seed(42);
+            let req = SampleRequest {
+                kind: c.kind,
+                guidance: c.guidance,
+                frame_features: Some(feats.view()),
+                ..ddim_cfg_request(prosody.view(), frames, &sched, &noise)
+            };
+            check_sample(&mut gpu_s, &mdm, &format!("{} ({kind})", c.name), &req);
+        }
+        // A frame model's request without features, or with the wrong shape, is an error.
+        let (sched, noise, prosody) = (schedule("ddim10"), Noise::from_seed(0), Array2::<f32>::zeros((1, 16)));
+        let req = ddim_cfg_request(prosody.view(), frames, &sched, &noise);
+        let e = gpu_s.sample(&req).unwrap_err();
+        assert!(e.to_string().contains("conditioned on frame features"), "{e}");
+        let short = Array3::<f32>::zeros((1, frames - 1, mdm.cfg.frame_dim));
+        let req = SampleRequest {
+            frame_features: Some(short.view()),
+            ..req
+        };
+        let e = gpu_s.sample(&req).unwrap_err();
+        assert!(e.to_string().contains("frame features have shape"), "{e}");
+    }
+    // A model without frame features refuses them.
+    let plain = random_mdm(denoiser_config(32, 2, 1, 64, 16), 65);
+    let (sched, noise, prosody) = (schedule("ddim10"), Noise::from_seed(0), Array2::<f32>::zeros((1, 16)));
+    let feats = Array3::<f32>::zeros((1, 4, 2));
+    let req = SampleRequest {
+        frame_features: Some(feats.view()),
+        ..ddim_cfg_request(prosody.view(), 4, &sched, &noise)
+    };
+    let e = GpuSampler::new(Arc::clone(&ctx), &plain)
+        .unwrap()
+        .sample(&req)
+        .unwrap_err();
+    assert!(e.to_string().contains("without frame features"), "{e}");
+}
+
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn frame_feature_sampling_loop_traffic_invariants() {
+    let (_g, ctx) = gpu("frame_feature_sampling_loop_traffic_invariants");
+    let mdm = frame_mdm(32, 2, 1, "mfa+energy", 62);
+    let fd = mdm.cfg.frame_dim;
+    let mut s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+    let sched = schedule("ddim10");
+    let mut r = Rng::new(63);
+    let noise = Noise::from_seed(3);
+    let mut run = |s: &mut GpuSampler, batch: usize, frames: usize| {
+        let prosody = r.a2(batch, 16, 0.3);
+        let feats = r.a3(batch, frames, fd, 1.0);
+        let req = SampleRequest {
+            frame_features: Some(feats.view()),
+            ..ddim_cfg_request(prosody.view(), frames, &sched, &noise)
+        };
+        let x = s.sample(&req).unwrap();
+        assert_eq!(x.shape(), &[batch, frames, 129]);
+        s.last_stats()
+    };
+    // As `sampling_loop_traffic_invariants`: the frame embedding (computed once per call, at the
+    // head of the first step's submit) adds no submit, no readback and no per-step launch.
+    let st = run(&mut s, 2, 12);
+    assert_eq!(st.steps, 10, "{st:?}");
+    assert_eq!(st.submits, st.steps as u64, "one submit per step: {st:?}");
+    assert_eq!(st.max_submits_per_step, 1, "{st:?}");
+    assert_eq!(st.bytes_read_back_in_loop, 0, "{st:?}");
+    assert_eq!(st.readbacks, 1, "{st:?}");
+    assert_eq!(st.bytes_read_back, (2 * 12 * 129 * 4 + 4) as u64, "{st:?}");
+    assert!(st.allocated);
+    let plan = &s.denoiser().workspace().unwrap().plan;
+    assert_eq!(plan.per_call.len(), 1, "the frame embedding: one matmul per call");
+    // the per-step list has exactly the launches of the same model without frame features
+    let plain = random_mdm(denoiser_config(32, 2, 1, 64, 16), 62);
+    let mut p = GpuSampler::new(Arc::clone(&ctx), &plain).unwrap();
+    let prosody = Rng::new(64).a2(2, 16, 0.3);
+    p.sample(&ddim_cfg_request(prosody.view(), 12, &sched, &noise)).unwrap();
+    let plain_plan = &p.denoiser().workspace().unwrap().plan;
+    assert!(plain_plan.per_call.is_empty());
+    assert_eq!(plan.dispatches.len(), plain_plan.dispatches.len());
+    assert_eq!(plan.forward_len, plain_plan.forward_len);
+    assert_eq!(p.last_stats(), st, "the same traffic as without frame features");
+    // same shape, and a smaller one: no re-allocation; a larger one: re-allocation
+    assert!(!run(&mut s, 2, 12).allocated);
+    assert!(!run(&mut s, 1, 5).allocated);
+    assert!(run(&mut s, 2, 20).allocated);
+}
+
 // ---------------------------------------------------------------- golden fixtures
 
 #[test]
@@ -752,6 +956,99 @@ fn fixture_model_forward_matches_golden_and_cpu() {
                 1e-5,
             );
         }
+    }
+}
+
+/// The tiny frame model (`model_tiny_frames`, "mfa+energy") against PyTorch's goldens in
+/// `frames.safetensors` (tests/fixtures/README.md) and against the CPU: the forward of `den.*`
+/// (cond and null batched: the null sequence has zero prosody and zero features), and two
+/// guided runs — `ddim10_eta1.*` (DDIM-10, η 1, CFG 2.5, injected noise) and `e2e.*` (DDIM-10,
+/// η 0, the portable generator's noise, the prosody and features PyTorch computed from audio).
+#[test]
+#[ignore = "needs a GPU adapter (run with --include-ignored)"]
+fn frame_fixture_model_matches_golden_and_cpu() {
+    let model = fixtures_dir().join("model_tiny_frames.safetensors");
+    let golden = fixtures_dir().join("frames.safetensors");
+    // A missing fixture is a failure, not a skip.
+    let file = s2m_core::weights::WeightsFile::open(&model).unwrap_or_else(|e| panic!("fixture: {e}"));
+    let g = s2m_core::weights::WeightsFile::open(&golden).unwrap_or_else(|e| panic!("fixture: {e}"));
+    let (_g, ctx) = gpu("frame_fixture_model_matches_golden_and_cpu");
+    let cfg = s2m_core::config::ModelConfig::from_weights(&file).unwrap();
+    let mdm = Mdm::load(&file.root().pp("denoiser"), &cfg.denoiser).unwrap();
+    let (e, fd) = (cfg.denoiser.prosody_dim, cfg.denoiser.frame_dim);
+    assert!(fd > 0, "the fixture model has frame features");
+    let root = g.root();
+    let n = root.get_any("den.x_t").unwrap().shape()[0];
+
+    let x_t = root.get2("den.x_t", [n, 129]).unwrap().insert_axis(Axis(0));
+    let t = root.get_i64("den.t").unwrap()[[0]] as usize;
+    let x2 = ndarray::concatenate(Axis(0), &[x_t.view(), x_t.view()]).unwrap();
+    let mut prosody = Array2::<f32>::zeros((2, e));
+    prosody.row_mut(0).assign(&root.get1("den.prosody", e).unwrap());
+    let mut feats = Array3::<f32>::zeros((2, n, fd));
+    feats
+        .index_axis_mut(Axis(0), 0)
+        .assign(&root.get2("den.frames", [n, fd]).unwrap());
+    let mut den = GpuDenoiser::new(Arc::clone(&ctx), &mdm).unwrap();
+    let got = den
+        .forward_with_frame_features(x2.view(), t, prosody.view(), Some(feats.view()))
+        .unwrap();
+    let femb = mdm.frame_embedding(feats.view()).unwrap();
+    let cpu = mdm
+        .forward_with_frames(x2.view(), t, prosody.view(), Some(femb.view()))
+        .unwrap();
+    // GPU vs CPU: NMSE ≤ OP_BAR
+    nmse_arrays("frame fixture forward GPU vs CPU", &got, &cpu, OP_BAR);
+    for (i, key) in ["den.cond.x0", "den.null.x0"].iter().enumerate() {
+        let want = root.get2(key, [n, 129]).unwrap();
+        let g = got.index_axis(Axis(0), i).to_owned();
+        // vs PyTorch: rel L2 ≤ 1e-5 (SPEC §9 denoiser-forward bar)
+        let d = diff(g.as_slice().unwrap(), want.as_slice().unwrap());
+        eprintln!("fixture {key} GPU vs PyTorch: rel L2 {:.2e} (bar 1e-5)", d.rel_l2);
+        assert_rel_l2(key, g.as_slice().unwrap(), want.as_slice().unwrap(), &[n, 129], 1e-5);
+    }
+
+    let sched = SpacedSchedule::new(cfg.diffusion.steps, &Spacing::Ddim(10)).unwrap();
+    let k = sched.len();
+    let all = root.get_any("ddim10_eta1.noise").unwrap();
+    assert_eq!(all.shape(), [k + 1, n, 129], "ddim10_eta1.noise");
+    let all = all.into_shape_with_order((k + 1, n, 129)).unwrap();
+    let injected = Noise {
+        seed: 0,
+        x_t: Some(all.index_axis(Axis(0), 0).to_owned().insert_axis(Axis(0))),
+        z: Some(all.slice(s![1.., .., ..]).to_owned().insert_axis(Axis(0))),
+    };
+    let seeded = Noise::from_seed(root.get_i64("e2e.seed").unwrap()[[0]] as u64);
+    let mut gpu_s = GpuSampler::new(Arc::clone(&ctx), &mdm).unwrap();
+    // (run, its features' key, DDIM η, noise)
+    let runs = [
+        ("ddim10_eta1", "ddim10_eta1.frames", 1.0, &injected),
+        ("e2e", "e2e.features", 0.0, &seeded),
+    ];
+    for (run, fkey, eta, noise) in runs {
+        let prosody = root.get1(&format!("{run}.prosody"), e).unwrap().insert_axis(Axis(0));
+        let feats = root.get2(fkey, [n, fd]).unwrap().insert_axis(Axis(0));
+        let req = SampleRequest {
+            kind: SamplerKind::Ddim { eta },
+            guidance: cfg.diffusion.guidance_scale,
+            frame_features: Some(feats.view()),
+            ..ddim_cfg_request(prosody.view(), n, &sched, noise)
+        };
+        let got = gpu_s.sample(&req).unwrap();
+        let cpu = CpuSampler::new(&mdm).sample(&req).unwrap();
+        // GPU vs CPU: NMSE ≤ SAMPLE_BAR
+        nmse_arrays(&format!("frame fixture {run} GPU vs CPU"), &got, &cpu, SAMPLE_BAR);
+        let want = root.get2(&format!("{run}.x0"), [n, 129]).unwrap();
+        let d = diff(got.as_slice().unwrap(), want.as_slice().unwrap());
+        eprintln!("fixture {run}.x0 GPU vs PyTorch: rel L2 {:.2e} (bar 1e-5)", d.rel_l2);
+        // vs PyTorch: rel L2 ≤ 1e-5, the golden sample tests' regression bar (SPEC §9: 1e-4)
+        assert_rel_l2(
+            &format!("{run}.x0"),
+            got.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            &[1, n, 129],
+            1e-5,
+        );
     }
 }
 

@@ -15,6 +15,8 @@ import torch
 from torch import Tensor
 
 from . import audio, diffusion, noise
+from . import frame_features as ff
+from .config import frame_feature_dim
 from .export import S2MModel, make_random_config, random_model, save
 from .mdm import guided
 from .st import save as save_file
@@ -42,10 +44,22 @@ PE_TABLE_DENSE = 1000
 PE_TABLE_STRIDE = 100
 RESAMPLE_RATES = (8000, 22050, 44100, 48000)
 MODEL_COMMAND = "python -m s2m_export export --random --preset tiny --seed 0 --date " + FIXTURE_DATE
+# model_tiny_frames.safetensors / frames.safetensors: the tiny preset with frame-level speech
+# conditioning (`frame_features`, ours). Files of their own, written after every other file,
+# so adding them left every earlier file and key byte-identical.
+FRAME_KIND = "mfa+energy"
+FRAME_MODEL_COMMAND = ("python -m s2m_export make-fixtures (tiny preset, frame_features "
+                       f"{FRAME_KIND}, random weights, seed {MODEL_SEED})")
+FEATURES_FRAMES = 24  # frames.safetensors `features.*`: 0.8 s of audio with a silent stretch
+FRAMES_DEN_SEED = 61  # torch.Generator of `den.*` (x_t, prosody, frame features)
+FRAMES_ETA1_SEED = 62  # torch.Generator of `ddim10_eta1.*` (noise, prosody, frame features)
+FRAMES_E2E_SEED = 42  # portable noise seed of `e2e.*`
+FRAMES_E2E_EXTRA = 300  # samples past b(N) in `e2e.wave`: a frame model must not read them
 
 FILES = (
     "model_tiny.safetensors", "resample.safetensors", "fbank.safetensors", "ecapa.safetensors",
     "denoiser.safetensors", "schedule.safetensors", "samples.safetensors",
+    "model_tiny_frames.safetensors", "frames.safetensors",
 )
 
 
@@ -317,6 +331,94 @@ def make_samples(model: S2MModel) -> dict[str, Tensor]:
     return out
 
 
+def frame_model() -> S2MModel:
+    """The tiny preset with `frame_features` FRAME_KIND (random weights, seed MODEL_SEED)."""
+    cfg = make_random_config("tiny", MODEL_SEED, FIXTURE_DATE, FRAME_MODEL_COMMAND)
+    cfg.denoiser.frame_features = FRAME_KIND
+    cfg.denoiser.frame_dim = frame_feature_dim(FRAME_KIND, cfg.prosody_encoder.channels[-1])
+    return random_model(cfg, MODEL_SEED)
+
+
+def _frames_audio(n: int, seed: int) -> np.ndarray:
+    """Speech-like 16 kHz audio with a stretch of digital silence (frames at the -60 dB floor)
+    and a quieter stretch, float32."""
+    x = _speechlike(n, 16000, seed, f0=130.0)
+    x[n // 3: n // 3 + 2400] = 0.0
+    x[2 * n // 3:] *= 0.05
+    return _f32(x)
+
+
+def make_frames(model: S2MModel) -> dict[str, Tensor]:
+    """frame-feature goldens of `model` (a frame model): the features of a window's audio, one
+    denoiser call with frame inputs, a guided run with injected noise, and audio end to end."""
+    out: dict[str, Tensor] = {}
+    den = model.denoiser
+    enc, gm, gs = model.prosody_encoder, model.gcmvn_mean, model.gcmvn_std
+    kind = model.cfg.denoiser.frame_features
+    fdim = model.cfg.denoiser.frame_dim
+    # features.*: exactly the window's samples [b(0), b(N)).
+    n = FEATURES_FRAMES
+    wave = _frames_audio(ff.sample_bound(n), 71)
+    e, mfa = ff.encode(enc, gm, gs, wave)
+    out["features.wave"] = torch.from_numpy(wave)
+    out["features.frames"] = torch.tensor([n], dtype=torch.int64)
+    out["features.fbank"] = audio.fbank(torch.from_numpy(wave))  # the encoder's input, raw
+    out["features.energy"] = torch.from_numpy(ff.energy(wave, n))
+    out["features.mfa"] = torch.from_numpy(np.ascontiguousarray(mfa))
+    out["features.pooled"] = torch.from_numpy(ff.pool_fbank_frames(mfa, n))
+    out["features.features"] = torch.from_numpy(ff.features(kind, wave, n, mfa))
+    out["features.prosody"] = e
+    # den.*: one call, cond and null, and CFG, at t = DENOISER_T.
+    gen = torch.Generator().manual_seed(FRAMES_DEN_SEED)
+    x_t = torch.randn(N_FRAMES, den.cfg.motion_dim, generator=gen)
+    prosody = _unit(gen, den.cfg.prosody_dim)
+    frames = torch.randn(N_FRAMES, fdim, generator=gen)
+    t = torch.tensor([DENOISER_T], dtype=torch.int64)
+    out.update({"den.x_t": x_t, "den.t": t, "den.prosody": prosody, "den.frames": frames})
+    with torch.no_grad():
+        for name, unc in (("cond", False), ("null", True)):
+            cap: dict[str, Tensor] = {}
+            den(x_t.unsqueeze(0), t, prosody.unsqueeze(0), uncond=unc, capture=cap,
+                frames=frames.unsqueeze(0))
+            out[f"den.{name}.frame_emb"] = cap["frame_emb"][0]
+            out[f"den.{name}.token"] = cap["token"][0]
+            out[f"den.{name}.input"] = cap["input"][0]
+            for i in range(den.cfg.num_layers):
+                out[f"den.{name}.layers.{i}"] = cap[f"layers.{i}"][0]
+            out[f"den.{name}.x0"] = cap["x0"][0]
+        out["den.cfg.x0"] = guided(den, x_t.unsqueeze(0), t, prosody.unsqueeze(0), GUIDANCE,
+                                   frames=frames.unsqueeze(0))[0]
+    dim = model.cfg.motion.dim
+
+    def run(prosody: Tensor, frames: Tensor, nz: Tensor, spacing: str, eta: float) -> Tensor:
+        sched = diffusion.Schedule.make(spacing)
+        p, f = prosody.unsqueeze(0), frames.unsqueeze(0)
+        return diffusion.sample(lambda x, t: guided(den, x, t, p, GUIDANCE, frames=f), sched, nz,
+                                sampler="ddim", eta=eta)
+
+    # ddim10_eta1.*: DDIM-10, eta 1, CFG 2.5, injected noise (every z but the last enters x).
+    gen = torch.Generator().manual_seed(FRAMES_ETA1_SEED)
+    nz = torch.randn(11, N_FRAMES, dim, generator=gen)
+    prosody = _unit(gen, den.cfg.prosody_dim)
+    frames = torch.randn(N_FRAMES, fdim, generator=gen)
+    x0 = run(prosody, frames, nz, "ddim10", 1.0)
+    out.update({"ddim10_eta1.noise": nz, "ddim10_eta1.prosody": prosody,
+                "ddim10_eta1.frames": frames, "ddim10_eta1.x0": x0,
+                "ddim10_eta1.motion": x0 * model.motion_std + model.motion_mean})
+    # e2e.*: audio of N_FRAMES frames and FRAMES_E2E_EXTRA samples more, conditioned as
+    # `of_audio` does (one encoder pass over exactly [0, b(N))), DDIM-10 eta 0 from the
+    # portable generator's noise of FRAMES_E2E_SEED.
+    wave = _f32(_speechlike(ff.sample_bound(N_FRAMES) + FRAMES_E2E_EXTRA, 16000, 72, f0=150.0))
+    e, f = ff.of_audio(model, wave, N_FRAMES)
+    steps = diffusion.Schedule.make("ddim10").num_steps
+    nz = diffusion.portable_sample_noise(FRAMES_E2E_SEED, steps, N_FRAMES, dim)
+    x0 = run(e, torch.from_numpy(f), nz, "ddim10", 0.0)
+    out.update({"e2e.wave": torch.from_numpy(wave), "e2e.seed": torch.tensor([FRAMES_E2E_SEED]),
+                "e2e.prosody": e, "e2e.features": torch.from_numpy(f), "e2e.x0": x0,
+                "e2e.motion": x0 * model.motion_std + model.motion_mean})
+    return out
+
+
 def make_fixtures(out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -340,6 +442,14 @@ def make_fixtures(out_dir: str | Path) -> list[Path]:
         p = out / f"{name}.safetensors"
         _save(fn(), p, what)
         written.append(p)
+    # After every earlier file (its own model and generators): the frame-feature fixtures.
+    fmodel = frame_model()
+    p = out / "model_tiny_frames.safetensors"
+    save(fmodel, p)
+    written.append(p)
+    p = out / "frames.safetensors"
+    _save(make_frames(fmodel), p, f"frame features ({FRAME_KIND}) and the frame model (tiny)")
+    written.append(p)
     return written
 
 

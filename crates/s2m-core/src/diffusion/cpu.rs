@@ -1,18 +1,28 @@
 //! The CPU guided sampler: the reference loop over any x0-predicting [`Denoise`]r.
 
-use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis, s};
+use ndarray::{Array1, Array2, Array3, ArrayView2, ArrayView3, Axis, s};
 
 use super::step::{apply, cfg, coefs};
 use super::{SampleRequest, Sampler};
 use crate::mdm::Workspace;
 use crate::{Error, Result};
 
-/// An x0-predicting denoiser: `x0̂ = f(x_t, t, prosody)` for a batch. A zero prosody row is the
-/// null (unconditional) condition.
+/// An x0-predicting denoiser: `x0̂ = f(x_t, t, prosody, frame_emb)` for a batch. A zero prosody
+/// row is the null (unconditional) condition. A denoiser with frame features
+/// ([`Denoise::frame_dim`] > 0) also takes the frame embedding of each row `[B, N, width]`
+/// ([`Denoise::frame_embedding`] of the conditional rows' features,
+/// [`Denoise::null_frame_embedding`] on every frame of a null row), computed once per sampling
+/// call; one without takes `None`.
 pub trait Denoise {
-    /// `x_t [B, N, motion_dim]`, original timestep `t`, `prosody [B, prosody_dim]` →
-    /// x0̂ `[B, N, motion_dim]`.
-    fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>>;
+    /// `x_t [B, N, motion_dim]`, original timestep `t`, `prosody [B, prosody_dim]`, the frame
+    /// embedding `[B, N, width]` (models with frame features) → x0̂ `[B, N, motion_dim]`.
+    fn denoise(
+        &self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+        frame_emb: Option<ArrayView3<'_, f32>>,
+    ) -> Result<Array3<f32>>;
     /// [`Denoise::denoise`] into `out` (`B·N·motion_dim` values, row-major), with scratch
     /// buffers in `ws` that the sampler keeps between steps. The default calls `denoise` and
     /// copies; [`crate::mdm::Mdm`] allocates nothing once `ws` has seen the shape.
@@ -21,11 +31,12 @@ pub trait Denoise {
         x_t: ArrayView3<'_, f32>,
         t: usize,
         prosody: ArrayView2<'_, f32>,
+        frame_emb: Option<ArrayView3<'_, f32>>,
         ws: &mut Workspace,
         out: &mut [f32],
     ) -> Result<()> {
         let _ = ws;
-        let y = self.denoise(x_t, t, prosody)?;
+        let y = self.denoise(x_t, t, prosody, frame_emb)?;
         if y.shape() != x_t.shape() || out.len() != y.len() {
             return Err(Error::Internal(format!(
                 "denoiser returned shape {:?} at t = {t}, expected {:?}",
@@ -42,21 +53,47 @@ pub trait Denoise {
     fn motion_dim(&self) -> usize;
     /// Length E of a prosody embedding.
     fn prosody_dim(&self) -> usize;
+    /// Values per frame of the raw frame features it is conditioned on; 0 (the default): none.
+    fn frame_dim(&self) -> usize {
+        0
+    }
+    /// The frame embedding `[B, N, width]` of raw frame features `[B, N, frame_dim]` (the
+    /// conditional rows). The default, for a denoiser without frame features, is an error.
+    fn frame_embedding(&self, feats: ArrayView3<'_, f32>) -> Result<Array3<f32>> {
+        Err(Error::InvalidArgument(format!(
+            "frame features of shape {:?} for a denoiser without frame features",
+            feats.shape()
+        )))
+    }
+    /// The embedding `[width]` of a null (unconditional) frame, whose features are zero. The
+    /// default, for a denoiser without frame features, is an error.
+    fn null_frame_embedding(&self) -> Result<Array1<f32>> {
+        Err(Error::InvalidArgument(
+            "a denoiser without frame features has no null frame embedding".into(),
+        ))
+    }
 }
 
 impl Denoise for crate::mdm::Mdm {
-    fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
-        self.forward(x_t, t, prosody)
+    fn denoise(
+        &self,
+        x_t: ArrayView3<'_, f32>,
+        t: usize,
+        prosody: ArrayView2<'_, f32>,
+        frame_emb: Option<ArrayView3<'_, f32>>,
+    ) -> Result<Array3<f32>> {
+        self.forward_with_frames(x_t, t, prosody, frame_emb)
     }
     fn denoise_into(
         &self,
         x_t: ArrayView3<'_, f32>,
         t: usize,
         prosody: ArrayView2<'_, f32>,
+        frame_emb: Option<ArrayView3<'_, f32>>,
         ws: &mut Workspace,
         out: &mut [f32],
     ) -> Result<()> {
-        self.forward_into(ws, x_t, t, prosody, out)
+        self.forward_into_with_frames(ws, x_t, t, prosody, frame_emb, out)
     }
     fn motion_dim(&self) -> usize {
         self.cfg.motion_dim
@@ -64,16 +101,34 @@ impl Denoise for crate::mdm::Mdm {
     fn prosody_dim(&self) -> usize {
         self.cfg.prosody_dim
     }
+    fn frame_dim(&self) -> usize {
+        self.cfg.frame_dim
+    }
+    fn frame_embedding(&self, feats: ArrayView3<'_, f32>) -> Result<Array3<f32>> {
+        crate::mdm::Mdm::frame_embedding(self, feats)
+    }
+    /// `embed_frames.bias`: `embed_frames(0)` (PyTorch zeroes the null branch's features).
+    fn null_frame_embedding(&self) -> Result<Array1<f32>> {
+        self.embed_frames
+            .as_ref()
+            .map(|l| l.bias.clone())
+            .ok_or_else(|| Error::InvalidArgument("this model has no frame features (denoiser.frame_dim = 0)".into()))
+    }
 }
 
 /// The reference guided sampler on the CPU (MDM's `p_sample_loop` / `ddim_sample_loop` with
 /// `ClassifierFreeSampleModel`). The conditional and unconditional passes of a step run as ONE
-/// denoiser call of batch 2B: x_t duplicated, prosody rows `[e_0 … e_{B-1}, 0 … 0]`.
+/// denoiser call of batch 2B: x_t duplicated, prosody rows `[e_0 … e_{B-1}, 0 … 0]`, and for a
+/// model with frame features the frame embedding rows `[femb_0 … femb_{B-1}, bias … bias]`,
+/// computed once per `sample` call.
 #[derive(Debug)]
 pub struct CpuSampler<'m, D: Denoise + ?Sized = crate::mdm::Mdm> {
     denoiser: &'m D,
     /// The denoiser's activation buffers, kept between steps and between `sample` calls.
     ws: Workspace,
+    /// The frame embedding of every denoiser row `[rows, N, width]` (models with frame
+    /// features), written once per `sample` call; kept between calls (its capacity only grows).
+    frame_emb: Vec<f32>,
 }
 
 impl<'m, D: Denoise + ?Sized> CpuSampler<'m, D> {
@@ -82,6 +137,7 @@ impl<'m, D: Denoise + ?Sized> CpuSampler<'m, D> {
         Self {
             denoiser,
             ws: Workspace::new(),
+            frame_emb: Vec::new(),
         }
     }
 }
@@ -89,11 +145,55 @@ impl<'m, D: Denoise + ?Sized> CpuSampler<'m, D> {
 impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
     fn sample(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
         let dim = self.denoiser.motion_dim();
-        req.validate(dim, self.denoiser.prosody_dim())?;
+        req.validate_with_frames(dim, self.denoiser.prosody_dim(), self.denoiser.frame_dim())?;
         let (batch, frames, steps) = (req.batch(), req.frames, req.schedule.len());
         let per = frames * dim;
         let guided = req.uses_uncond();
         let rows = if guided { 2 * batch } else { batch };
+
+        // The frame embedding of every row, once for all steps: the conditional rows from the
+        // request's features, the null rows (zero features) the null frame embedding.
+        let emb_width = match req.frame_features {
+            Some(feats) => {
+                let cond = self.denoiser.frame_embedding(feats)?;
+                let width = cond.dim().2;
+                if cond.dim() != (batch, frames, width) {
+                    return Err(Error::Internal(format!(
+                        "frame embedding has shape {:?}, expected [{batch}, {frames}, _]",
+                        cond.shape()
+                    )));
+                }
+                let cond_len = cond.len();
+                self.frame_emb.resize(rows * frames * width, 0.0);
+                let (head, tail) = self.frame_emb.split_at_mut(cond_len);
+                for (o, &v) in head.iter_mut().zip(cond.iter()) {
+                    *o = v;
+                }
+                if guided {
+                    let null = self.denoiser.null_frame_embedding()?;
+                    if null.len() != width {
+                        return Err(Error::Internal(format!(
+                            "null frame embedding has {} values, the frame embedding {width}",
+                            null.len()
+                        )));
+                    }
+                    for row in tail.chunks_exact_mut(width) {
+                        for (o, &v) in row.iter_mut().zip(null.iter()) {
+                            *o = v;
+                        }
+                    }
+                }
+                Some(width)
+            }
+            None => None,
+        };
+        let frame_emb = match emb_width {
+            Some(w) => Some(
+                ArrayView3::from_shape((rows, frames, w), &self.frame_emb[..rows * frames * w])
+                    .map_err(|e| Error::Internal(e.to_string()))?,
+            ),
+            None => None,
+        };
 
         // Denoiser inputs, preallocated: x_t (duplicated for the null pass) and the prosody rows.
         let mut x_in = Array3::<f32>::zeros((rows, frames, dim));
@@ -125,7 +225,7 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                 }
             }
             self.denoiser
-                .denoise_into(x_in.view(), t, prosody.view(), &mut self.ws, &mut out)?;
+                .denoise_into(x_in.view(), t, prosody.view(), frame_emb, &mut self.ws, &mut out)?;
             let c = coefs(req.schedule, req.kind, j);
             for b in 0..batch {
                 let cond = &out[b * per..(b + 1) * per];
@@ -199,7 +299,14 @@ mod tests {
     }
 
     impl Denoise for Toy {
-        fn denoise(&self, x_t: ArrayView3<'_, f32>, t: usize, prosody: ArrayView2<'_, f32>) -> Result<Array3<f32>> {
+        fn denoise(
+            &self,
+            x_t: ArrayView3<'_, f32>,
+            t: usize,
+            prosody: ArrayView2<'_, f32>,
+            frame_emb: Option<ArrayView3<'_, f32>>,
+        ) -> Result<Array3<f32>> {
+            assert!(frame_emb.is_none(), "the toy has no frame features");
             self.calls.borrow_mut().push((t, x_t.shape()[0]));
             Ok(Array3::from_shape_fn(x_t.raw_dim(), |(b, n, d)| {
                 let psum: f32 = prosody.row(b).sum();
@@ -281,6 +388,7 @@ mod tests {
             noise: &noise,
             inpaint: None,
             observer: None,
+            frame_features: None,
         };
         let out = CpuSampler::new(&toy).sample(&req).unwrap();
         (out, toy, prosody)
@@ -341,6 +449,7 @@ mod tests {
             noise: &noise,
             inpaint: None,
             observer: None,
+            frame_features: None,
         };
         let single = CpuSampler::new(&toy1).sample(&req).unwrap();
         assert_eq!(single.index_axis(Axis(0), 0), out.index_axis(Axis(0), 1));
@@ -363,6 +472,120 @@ mod tests {
         let got: Vec<f32> = out.index_axis(Axis(0), 0).iter().copied().collect();
         // metric: rel L2 vs the float64 loop; bar 1e-5
         assert!(rel_l2(&got, &want) <= 1e-5);
+    }
+
+    /// A toy with frame features: the frame embedding of a frame is `[Σ features, 1]`, a null
+    /// frame's `[0.25, -1]`; x0̂ adds `0.01 ·` the row's first embedding value at that frame.
+    /// Records every frame embedding it is handed and how often it embeds.
+    struct FrameToy {
+        calls: RefCell<Vec<Array3<f32>>>,
+        embeds: std::cell::Cell<usize>,
+    }
+
+    impl Denoise for FrameToy {
+        fn denoise(
+            &self,
+            x_t: ArrayView3<'_, f32>,
+            t: usize,
+            prosody: ArrayView2<'_, f32>,
+            frame_emb: Option<ArrayView3<'_, f32>>,
+        ) -> Result<Array3<f32>> {
+            let fe = frame_emb.expect("a frame toy gets its frame embedding");
+            self.calls.borrow_mut().push(fe.to_owned());
+            Ok(Array3::from_shape_fn(x_t.raw_dim(), |(b, n, d)| {
+                let psum: f32 = prosody.row(b).sum();
+                Toy::f(x_t[[b, n, d]] as f64, t, psum as f64, n) as f32 + 0.01 * fe[[b, n, 0]]
+            }))
+        }
+        fn motion_dim(&self) -> usize {
+            5
+        }
+        fn prosody_dim(&self) -> usize {
+            3
+        }
+        fn frame_dim(&self) -> usize {
+            2
+        }
+        fn frame_embedding(&self, feats: ArrayView3<'_, f32>) -> Result<Array3<f32>> {
+            self.embeds.set(self.embeds.get() + 1);
+            let (b, n, _) = feats.dim();
+            Ok(Array3::from_shape_fn((b, n, 2), |(i, j, k)| {
+                if k == 0 { feats.slice(s![i, j, ..]).sum() } else { 1.0 }
+            }))
+        }
+        fn null_frame_embedding(&self) -> Result<Array1<f32>> {
+            Ok(ndarray::array![0.25, -1.0])
+        }
+    }
+
+    #[test]
+    fn frame_embedding_is_computed_once_and_fed_to_every_step() {
+        let (b, frames) = (2usize, 4usize);
+        let sched = SpacedSchedule::new(1000, &Spacing::Ddim(10)).unwrap();
+        let prosody = Array2::from_shape_fn((b, 3), |(i, j)| 0.3 * (i as f32 + 1.0) - 0.2 * j as f32);
+        let feats = Array3::from_shape_fn((b, frames, 2), |(i, n, k)| (i * 10 + n) as f32 + 0.5 * k as f32);
+        let noise = Noise::from_seed(4);
+        let req = SampleRequest {
+            prosody: prosody.view(),
+            frames,
+            schedule: &sched,
+            kind: SamplerKind::Ddim { eta: 0.5 },
+            guidance: 2.5,
+            noise: &noise,
+            inpaint: None,
+            observer: None,
+            frame_features: Some(feats.view()),
+        };
+        let toy = FrameToy {
+            calls: RefCell::new(vec![]),
+            embeds: std::cell::Cell::new(0),
+        };
+        let mut sampler = CpuSampler::new(&toy);
+        let out = sampler.sample(&req).unwrap();
+        assert_eq!(toy.embeds.get(), 1, "embedded once per sample call, not per step");
+        let calls = toy.calls.borrow();
+        assert_eq!(calls.len(), 10);
+        let cond = toy.frame_embedding(feats.view()).unwrap();
+        let first = &calls[0];
+        assert_eq!(first.dim(), (2 * b, frames, 2));
+        assert_eq!(
+            first.slice(s![..b, .., ..]),
+            cond,
+            "rows 0..B: the conditional embedding"
+        );
+        for row in first.slice(s![b.., .., ..]).lanes(Axis(2)) {
+            assert_eq!(
+                row,
+                ndarray::array![0.25f32, -1.0],
+                "rows B..2B: the null frame embedding"
+            );
+        }
+        assert!(calls.iter().all(|c| c == first), "the same embedding at every step");
+        drop(calls);
+        // It reaches the sample: other features, another result.
+        let other = &feats + 1.0;
+        let moved = sampler
+            .sample(&SampleRequest {
+                frame_features: Some(other.view()),
+                ..req
+            })
+            .unwrap();
+        assert_ne!(moved, out);
+        // Guidance 1: the conditional rows only.
+        toy.calls.borrow_mut().clear();
+        sampler.sample(&SampleRequest { guidance: 1.0, ..req }).unwrap();
+        assert!(toy.calls.borrow().iter().all(|c| *c == cond));
+        // A request without the features, or with them for a denoiser without, is refused.
+        let e = sampler
+            .sample(&SampleRequest {
+                frame_features: None,
+                ..req
+            })
+            .expect_err("missing");
+        assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
+        let plain = Toy::new(5, 3);
+        let e = CpuSampler::new(&plain).sample(&req).expect_err("unexpected");
+        assert!(e.to_string().contains("without frame features"), "{e}");
     }
 
     #[test]
@@ -389,6 +612,7 @@ mod tests {
                 noise,
                 inpaint: None,
                 observer: None,
+                frame_features: None,
             };
             CpuSampler::new(&toy).sample(&req)
         };

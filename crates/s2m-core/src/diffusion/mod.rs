@@ -10,13 +10,18 @@
 //! ≠ 1) the unconditional (zero prosody) batch, combine them with CFG
 //! `x0̂ = u + s·(c - u)`, then `x = step::apply(step::coefs(schedule, kind, j), x0̂, x, z_j)`.
 //! The model predicts x0; x0̂ is never clamped (MDM passes `clip_denoised=False`).
+//!
+//! A model with frame features (`denoiser.frame_features`, ours) also gets the batch's raw
+//! features ([`SampleRequest::frame_features`]); a sampler embeds them ONCE per call
+//! (`Mdm::frame_embedding` for the conditional rows, `embed_frames.bias` on every frame of the
+//! unconditional rows, whose features are zero) and hands the same embedding to every step.
 
 pub mod cpu;
 pub mod respace;
 pub mod schedule;
 pub mod step;
 
-use ndarray::{Array2, Array3, Array4, ArrayView2, Axis, s};
+use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView3, Axis, s};
 
 pub use cpu::{CpuSampler, Denoise};
 pub use respace::{SpacedSchedule, Spacing, SpacingRule};
@@ -178,6 +183,10 @@ pub struct SampleRequest<'a> {
     pub inpaint: Option<Inpaint<'a>>,
     /// Told after every step; it can cancel the loop.
     pub observer: Option<&'a dyn StepObserver>,
+    /// The raw frame features of the batch, `[B, N, frame_dim]` (`crate::frame_features`; the
+    /// conditional rows: the unconditional pass gets zero features, i.e. `embed_frames.bias`),
+    /// for a model with frame features; `None` for one without (MDM).
+    pub frame_features: Option<ArrayView3<'a, f32>>,
 }
 
 /// Inpainting of the first P frames (MDM's in-betweening, done on x_t): before every denoiser
@@ -254,8 +263,16 @@ impl SampleRequest<'_> {
         self.guidance != 1.0
     }
 
-    /// Check shapes and ranges for a model with `dim` motion values and `prosody_dim` E.
+    /// Check shapes and ranges for a model with `dim` motion values and `prosody_dim` E, and no
+    /// frame features (a request carrying some is refused: [`Self::validate_with_frames`]).
     pub fn validate(&self, dim: usize, prosody_dim: usize) -> Result<()> {
+        self.validate_with_frames(dim, prosody_dim, 0)
+    }
+
+    /// [`Self::validate`] for a model with `frame_dim` values of frame features per frame
+    /// (0: none): `frame_features` must then be `[B, N, frame_dim]` and finite, and absent when
+    /// `frame_dim` is 0.
+    pub fn validate_with_frames(&self, dim: usize, prosody_dim: usize, frame_dim: usize) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidArgument(m));
         if self.batch() == 0 {
             return bad("batch of 0 samples (prosody has no rows)".into());
@@ -296,6 +313,35 @@ impl SampleRequest<'_> {
             }
             if !ip.known.iter().chain(ip.eps.iter()).all(|v| v.is_finite()) {
                 return Err(Error::NonFinite("inpainted frames".into()));
+            }
+        }
+        match (&self.frame_features, frame_dim) {
+            (None, 0) => {}
+            (Some(f), 0) => {
+                return bad(format!(
+                    "frame features of shape {:?} for a model without frame features",
+                    f.shape()
+                ));
+            }
+            (None, k) => {
+                return bad(format!(
+                    "the model is conditioned on frame features: the request needs them as [{}, {}, {k}]",
+                    self.batch(),
+                    self.frames
+                ));
+            }
+            (Some(f), k) => {
+                if f.shape() != [self.batch(), self.frames, k] {
+                    return bad(format!(
+                        "frame features have shape {:?}, expected [{}, {}, {k}]",
+                        f.shape(),
+                        self.batch(),
+                        self.frames
+                    ));
+                }
+                if !f.iter().all(|v| v.is_finite()) {
+                    return Err(Error::NonFinite("frame features".into()));
+                }
             }
         }
         self.noise.validate(self.batch(), self.schedule.len(), self.frames, dim)
@@ -382,6 +428,7 @@ mod tests {
             noise: &noise,
             inpaint: None,
             observer: None,
+            frame_features: None,
         };
         ok.validate(129, 4).unwrap();
         assert!(ok.validate(129, 5).is_err());
@@ -429,5 +476,42 @@ mod tests {
             .validate(129, 4)
             .is_err()
         );
+        // Frame features: [B, N, frame_dim], finite, present exactly when the model has them.
+        let f = Array3::<f32>::zeros((2, 3, 5));
+        let with = SampleRequest {
+            frame_features: Some(f.view()),
+            ..ok
+        };
+        with.validate_with_frames(129, 4, 5).unwrap();
+        assert!(ok.validate_with_frames(129, 4, 0).is_ok());
+        for (req, frame_dim, want) in [
+            (with, 0, "without frame features"),
+            (with, 6, "expected [2, 3, 6]"),
+            (ok, 5, "needs them as [2, 3, 5]"),
+        ] {
+            let e = req.validate_with_frames(129, 4, frame_dim).expect_err(want).to_string();
+            assert!(e.contains(want), "{e}");
+        }
+        assert!(
+            with.validate(129, 4).is_err(),
+            "validate is for models without frame features"
+        );
+        let short = Array3::<f32>::zeros((2, 2, 5));
+        let e = SampleRequest {
+            frame_features: Some(short.view()),
+            ..ok
+        }
+        .validate_with_frames(129, 4, 5)
+        .expect_err("N");
+        assert!(e.to_string().contains("[2, 2, 5]"), "{e}");
+        let mut nan = Array3::<f32>::zeros((2, 3, 5));
+        nan[[1, 2, 4]] = f32::NAN;
+        let e = SampleRequest {
+            frame_features: Some(nan.view()),
+            ..ok
+        }
+        .validate_with_frames(129, 4, 5)
+        .expect_err("NaN");
+        assert!(matches!(e, Error::NonFinite(_)), "{e}");
     }
 }

@@ -179,6 +179,7 @@ fn run_sample(run: &str, spacing: &Spacing, kind: SamplerKind, injected: Injecte
         noise: &noise,
         inpaint: None,
         observer: None,
+        frame_features: None,
     };
     let x0 = CpuSampler::new(&mdm)
         .sample(&req)

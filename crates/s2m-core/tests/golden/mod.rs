@@ -4,6 +4,7 @@ mod audio;
 mod decode;
 mod diffusion;
 mod ecapa;
+mod frames;
 mod mdm;
 mod ops;
 mod weights;
