@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import audio as audio_io
+from .. import frame_features as ff
 from ..data import windows as win
 from ..data.clip import Clip
 from ..export import load, weights_digest
@@ -163,6 +164,8 @@ def style_transfer(model, pairs: list[tuple[str, np.ndarray, str, np.ndarray]], 
     out = {}
     for i, (sname, sa, rname, ra) in enumerate(pairs):
         n = min(len(sa) * 30 // 16000, len(ra) * 30 // 16000, model.cfg.motion.max_frames)
+        # The style vector is the whole reference's, as `s2m generate --style` computes it.
+        style, _ = ff.encode(model.prosody_encoder, model.gcmvn_mean, model.gcmvn_std, ra)
         sa, ra = sa[: n * 16000 // 30], ra[: n * 16000 // 30]
         es, fs = condition_of(model, sa, n)
         er, fr = condition_of(model, ra, n)
@@ -172,10 +175,10 @@ def style_transfer(model, pairs: list[tuple[str, np.ndarray, str, np.ndarray]], 
             seed = 500 + 100 * i + s
             ms = generate(model, es, n, ec, seed, fs)[0]
             mr = generate(model, er, n, ec, seed, fr)[0]
-            mt = generate(model, er, n, ec, seed, fs)[0]
+            mt = generate(model, style, n, ec, seed, fs)[0]
             shuffled = M.shuffle_chunks(sa, np.random.default_rng(seed))
             _, fsh = condition_of(model, shuffled, n)
-            mts = generate(model, er, n, ec, seed, fsh)[0]
+            mts = generate(model, style, n, ec, seed, fsh)[0]
             gaps.append(M.timing_r(sa, mt) - M.timing_r(sa, mts))
             for k, m in (("speech", ms), ("reference", mr), ("transfer", mt)):
                 speeds[k].append(M.part_stats(m))
