@@ -5,7 +5,8 @@
 Samples the validation clips and two real recordings with DDIM-10/20/50 (seeds 0, 1) and prints
 each run's worst snap as `ratio x @ frame / joint (jump rad)`; then, for the second validation
 clip, the worst snap's frame at other window lengths, in the null condition, and with the frames'
-pe rows shifted by an offset (frame n reads pe[1 + o + n])."""
+pe rows shifted by an offset (frame n reads pe[1 + o + n]); and the worst snap of the model's x0
+estimate after each DDIM-20 step (noisiest first), to see when in sampling the jump forms."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from s2m_export.diffusion import Schedule, sample
 from s2m_export.evaluate import timing as T
 from s2m_export.evaluate.run import EvalConfig, condition_of, generate
 from s2m_export.export import load
+from s2m_export.mdm import guided
 from s2m_export.train.run import load_sources
 
 SPEECH = "../shared/data/speech/"
@@ -71,6 +73,17 @@ def main(path: str) -> None:
         m = (sample(fn, sched, noise, sampler="ddim")[0] * model.motion_std + model.motion_mean).numpy()
         w = worst(m)
         print(f"{inp.name}, pe offset {off}: {fmt(w)} (frame + offset = {w[1] + off})")
+    e, f = condition_of(model, inp.audio, inp.frames)
+    fr = None if f is None else torch.from_numpy(f)[None]
+    for seed in (0, 1):
+        noise = torch.randn((1, sched.num_steps + 1, inp.frames, 129),
+                            generator=torch.Generator().manual_seed(seed))
+        trace: list = []
+        sample(lambda x, t: guided(den, x, t, e[None], 2.5, frames=fr), sched, noise,
+               sampler="ddim", trace=trace)
+        per_step = [worst((h[0] * model.motion_std + model.motion_mean).numpy())[0] for h in trace]
+        print(f"{inp.name}, seed {seed}, x0 estimate's worst snap per step:",
+              " ".join(f"{r:.0f}" for r in per_step))
 
 
 if __name__ == "__main__":
