@@ -7,6 +7,8 @@
 #   none        the global prosody vector only (the ablation's baseline)
 #   energy      + the speech level of each motion frame and its change (2 values a frame)
 #   mfa+energy  + the prosody encoder's frame-level output too (its mfa layer; 386 values)
+#   splice      mfa+energy with --aug-splice 0.5 (a lever against snaps: half the windows go
+#               on as another window from a random cut, motion and frame features together)
 # each evaluated as evaluate-demo.sh evaluates (DDIM-20, CFG 2.5: metrics and timing), then
 # one table: weights-export/results/frames/ablation.md. Finished runs are skipped; a cut-off
 # run resumes from its checkpoint.
@@ -16,7 +18,7 @@ DATA=${S2M_DATA:-../shared/data/talkshow-clips}
 SPEECH=${S2M_SPEECH:-../shared/data/speech}
 BASE=${BASE:-runs/frames/base-f16.safetensors}
 OUT=${OUT:-runs/frames}
-STEPS=${STEPS:-2000}
+STEPS=${STEPS:-1000}
 RESULTS=weights-export/results/frames
 PY=.venv/bin/python
 mkdir -p "$OUT" "$RESULTS"
@@ -24,10 +26,14 @@ if [ ! -f "$BASE" ]; then
   # The global-vector-only model as it shipped (git history keeps it).
   git show 6487746:assets/models/s2m-demo.safetensors > "$BASE.tmp" && mv "$BASE.tmp" "$BASE"
 fi
-for kind in none energy mfa+energy; do
+for kind in none energy mfa+energy splice; do
   run="$OUT/$kind"
   if [ ! -f "$run/model.safetensors" ]; then
-    ff=(); [ "$kind" = none ] || ff=(--frame-features "$kind")
+    case "$kind" in
+      none) ff=() ;;
+      splice) ff=(--frame-features mfa+energy --aug-splice 0.5) ;;
+      *) ff=(--frame-features "$kind") ;;
+    esac
     resume=(); [ ! -f "$run/checkpoint.pt" ] || resume=(--resume "$run/checkpoint.pt")
     $PY -m s2m_export train --talkshow "$DATA" --preset cpu-demo --attn-dropout 0 \
         --min-clip-frames 90 --threads "${THREADS:-2}" --encoder "$BASE" --init "$BASE" \
@@ -50,4 +56,5 @@ for kind in none energy mfa+energy; do
   cp "$run/loss.png" "$RESULTS/loss-$kind.png"
 done
 $PY -m s2m_export compare "global only=$OUT/none/eval" "+ energy=$OUT/energy/eval" \
-    "+ mfa + energy=$OUT/mfa+energy/eval" -o "$RESULTS/ablation.md"
+    "+ mfa + energy=$OUT/mfa+energy/eval" "+ mfa + energy, splices=$OUT/splice/eval" \
+    -o "$RESULTS/ablation.md"

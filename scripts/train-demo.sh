@@ -5,8 +5,10 @@
 # then the denoiser with the `cpu-demo` preset in four stages: 9000 steps at lr 1e-3, then 6280
 # more at lr 3e-4 from the first stage's exported EMA weights (`--init`, a fresh optimiser), then
 # 1500 at lr 1e-3 with banded self-attention (`--attn-window 8`: each frame attends to the
-# frames within ±8 and to the condition token) from the second stage's weights, then
-# (stage 4) FRAME_STEPS (default 2000) at lr 1e-3 with frame-level speech conditioning
+# frames within ±8 and to the condition token) from the second stage's weights. Stage 3's
+# model is the bundled one. With FRAME_STEPS=N (default 0: off, because no frame-conditioned
+# model has met the bundled model's bars yet, weights-export/RESULTS.md), stage 4 trains N
+# more steps (2000 in the trials) at lr 1e-3 with frame-level speech conditioning
 # (`--frame-features mfa+energy`: the prosody encoder's frame-level output and the speech level
 # of each motion frame, added to its token) and random absolute positions (`--pos-offset 300`:
 # the frames' positional-encoding rows start anywhere in 1..301, so that position is no key to
@@ -69,16 +71,21 @@ if [ ! -f "$RUN/stage3/model.safetensors" ]; then
       --init "$RUN/stage2/model.safetensors" --attn-window 8 --lr 1e-3 --steps 1500 \
       --max-minutes "$(minutes_to 87)" --out "$RUN/stage3" "${resume[@]}"
 fi
-# Stage 4: frame-level speech conditioning and random absolute positions, from stage 3 in half
-# precision (what shipped as the global-vector-only model).
-[ -f "$RUN/stage3/model-f16.safetensors" ] || \
-  $PY -m s2m_export finalize "$RUN/stage3/model.safetensors" --half -o "$RUN/stage3/model-f16.safetensors"
-if [ ! -f "$RUN/model.safetensors" ]; then
-  resume=()
-  [ ! -f "$RUN/checkpoint.pt" ] || resume=(--resume "$RUN/checkpoint.pt")
-  $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage3/model-f16.safetensors" \
-      --init "$RUN/stage3/model-f16.safetensors" --attn-window 8 --lr 1e-3 \
-      --steps "${FRAME_STEPS:-2000}" --checkpoint-every 250 --frame-features mfa+energy \
-      --pos-offset 300 --max-minutes "$(minutes_to 148)" --out "$RUN" "${resume[@]}"
+# Stage 4 (FRAME_STEPS > 0): frame-level speech conditioning and random absolute positions,
+# from stage 3 in half precision (what ships as the global-vector-only model). Without it,
+# stage 3's run is the result.
+if [ "${FRAME_STEPS:-0}" -gt 0 ]; then
+  [ -f "$RUN/stage3/model-f16.safetensors" ] || \
+    $PY -m s2m_export finalize "$RUN/stage3/model.safetensors" --half -o "$RUN/stage3/model-f16.safetensors"
+  if [ ! -f "$RUN/model.safetensors" ]; then
+    resume=()
+    [ ! -f "$RUN/checkpoint.pt" ] || resume=(--resume "$RUN/checkpoint.pt")
+    $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage3/model-f16.safetensors" \
+        --init "$RUN/stage3/model-f16.safetensors" --attn-window 8 --lr 1e-3 \
+        --steps "$FRAME_STEPS" --checkpoint-every 250 --frame-features mfa+energy \
+        --pos-offset 300 --max-minutes "$(minutes_to 148)" --out "$RUN" "${resume[@]}"
+  fi
+else
+  for f in model.safetensors loss.png train_report.json; do cp "$RUN/stage3/$f" "$RUN/$f"; done
 fi
 echo "train-demo: $(( ($(date +%s) - T0) / 60 )) min"
