@@ -129,11 +129,15 @@ def motion_beats(m: np.ndarray) -> np.ndarray:
 def beat_align(a16: np.ndarray, m: np.ndarray, sigma_frames: float = 3.0) -> float:
     """Mean over audio onsets of exp(-d^2 / (2 sigma^2)), d = frames to the nearest motion
     beat (sigma 0.1 s). NaN without onsets."""
-    on = audio_onsets(a16, m.shape[0])
-    mb = motion_beats(m)
-    if len(on) == 0 or len(mb) == 0:
+    return _align(audio_onsets(a16, m.shape[0]), motion_beats(m), sigma_frames)
+
+
+def _align(speech: np.ndarray, motion: np.ndarray, sigma_frames: float) -> float:
+    """Mean over the speech beats of exp(-d²/(2σ²)), d the frames to the nearest motion beat;
+    NaN when either list is empty."""
+    if len(speech) == 0 or len(motion) == 0:
         return float("nan")
-    d = np.abs(on[:, None] - mb[None, :]).min(1)
+    d = np.abs(speech[:, None] - motion[None, :]).min(1)
     return float(np.exp(-(d ** 2) / (2 * sigma_frames ** 2)).mean())
 
 
@@ -260,9 +264,4 @@ def speech_beats(a16: np.ndarray, frames: int) -> np.ndarray:
 def beat_align_prominent(a16: np.ndarray, m: np.ndarray, sigma_frames: float = 3.0) -> float:
     """For each speech beat exp(-d²/(2σ²)), d the frames to the nearest motion beat (σ 0.1 s),
     averaged; both beats prominent (see above). NaN without beats."""
-    on = speech_beats(a16, m.shape[0])
-    mb = prominent_beats(m)
-    if len(on) == 0 or len(mb) == 0:
-        return float("nan")
-    d = np.abs(on[:, None] - mb[None, :]).min(1)
-    return float(np.exp(-(d ** 2) / (2 * sigma_frames ** 2)).mean())
+    return _align(speech_beats(a16, m.shape[0]), prominent_beats(m), sigma_frames)

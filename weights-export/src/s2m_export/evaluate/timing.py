@@ -94,15 +94,7 @@ def measure(model, inputs: list[Input], ec: EvalConfig, seeds: int, log=print) -
                "worst_snap": float(np.max(snaps)), "snaps": snaps,
                "beat_align_prominent": float(np.nanmean(beats))}
         if inp.real is not None:
-            rng = np.random.default_rng(7 + i)
-            row["real"] = {
-                "r": M.timing_r(inp.audio, inp.real),
-                "worst_snap": M.snap_ratio(inp.real),
-                "beat_align_prominent": M.beat_align_prominent(inp.audio, inp.real),
-                "beat_align_prominent_shuffled_audio": float(np.nanmean(
-                    [M.beat_align_prominent(M.shuffle_chunks(inp.audio, rng), inp.real)
-                     for _ in range(8)])),
-            }
+            row["real"] = real_row(inp.audio, inp.real, np.random.default_rng(7 + i))
         rows[inp.name] = row
         log(f"  {inp.name}: gap {row['timing_gap']:+.3f} (r {row['r']:+.3f} vs shuffled "
             f"{row['r_shuffled']:+.3f}), worst snap {row['worst_snap']:.1f}x, beats "
@@ -117,16 +109,20 @@ def real_reference(clips: list[Clip]) -> dict:
     for i, c in enumerate(clips):
         if c.seconds < 5:
             continue
-        rng = np.random.default_rng(i)
-        out[f"{c.speaker}/{c.name}"] = {
-            "r": M.timing_r(c.audio, c.motion),
-            "worst_snap": M.snap_ratio(c.motion),
-            "beat_align_prominent": M.beat_align_prominent(c.audio, c.motion),
-            "beat_align_prominent_shuffled_audio": float(np.nanmean(
-                [M.beat_align_prominent(M.shuffle_chunks(c.audio, rng), c.motion)
-                 for _ in range(8)])),
-        }
+        out[f"{c.speaker}/{c.name}"] = real_row(c.audio, c.motion, np.random.default_rng(i))
     return out
+
+
+def real_row(a16: np.ndarray, motion: np.ndarray, rng: np.random.Generator) -> dict:
+    """Real motion against its own speech: timing r, worst snap, prominent beat alignment and
+    its control with the speech chunk-shuffled (8 shuffles)."""
+    return {
+        "r": M.timing_r(a16, motion),
+        "worst_snap": M.snap_ratio(motion),
+        "beat_align_prominent": M.beat_align_prominent(a16, motion),
+        "beat_align_prominent_shuffled_audio": float(np.nanmean(
+            [M.beat_align_prominent(M.shuffle_chunks(a16, rng), motion) for _ in range(8)])),
+    }
 
 
 def long_run(model_path: str, speech: list[str], seconds: float, cli: str | None, log=print
