@@ -58,3 +58,28 @@ done
 $PY -m s2m_export compare "global only=$OUT/none/eval" "+ energy=$OUT/energy/eval" \
     "+ mfa + energy=$OUT/mfa+energy/eval" "+ mfa + energy, splices=$OUT/splice/eval" \
     -o "$RESULTS/ablation.md"
+# With SCRATCH=1, one more run: mfa+energy trained from scratch (no --init, full attention,
+# --pos-offset 300, 3500 steps: the quick trial's length), evaluated the same way
+# (weights-export/RESULTS.md, "From scratch").
+if [ "${SCRATCH:-0}" = 1 ]; then
+  run="$OUT/scratch-mfa+energy"
+  if [ ! -f "$run/model.safetensors" ]; then
+    resume=(); [ ! -f "$run/checkpoint.pt" ] || resume=(--resume "$run/checkpoint.pt")
+    $PY -m s2m_export train --talkshow "$DATA" --preset cpu-demo --attn-dropout 0 \
+        --min-clip-frames 90 --threads "${THREADS:-2}" --encoder "$BASE" --steps 3500 \
+        --checkpoint-every 250 --pos-offset 300 --frame-features mfa+energy --out "$run" "${resume[@]}"
+  fi
+  if [ ! -f "$run/eval/timing.json" ]; then
+    $PY -m s2m_export finalize "$run/model.safetensors" --half -o "$run/model-f16.safetensors"
+    $PY -m s2m_export evaluate --model "$run/model-f16.safetensors" --talkshow "$DATA" \
+        --wav assets/hello.wav --samples 4 --sampler ddim --steps 20 --min-clip-frames 90 \
+        --threads "${THREADS:-2}" --out "$run/eval"
+    $PY -m s2m_export timing --model "$run/model-f16.safetensors" --talkshow "$DATA" \
+        --speech "$SPEECH/librispeech_3436-172162-0000.hq.ogg" \
+        --speech "$SPEECH/librispeech_5703-47212-0000.hq.ogg" \
+        --speech "$SPEECH/talkshow_demo_1st-page.wav" --seeds 3 --long-seconds 0 \
+        --threads "${THREADS:-2}" --out "$run/eval"
+  fi
+  cp "$run/eval/metrics.json" "$RESULTS/metrics-scratch-mfa+energy-3500.json"
+  cp "$run/eval/timing.json" "$RESULTS/timing-scratch-mfa+energy-3500.json"
+fi
