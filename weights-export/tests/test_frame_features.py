@@ -213,3 +213,21 @@ def test_splice_switches_frame_features_at_the_cut():
         d = x[i, cut + 6:] - x0[(i - 1) % b, cut + 6:]
         assert torch.allclose(d, torch.zeros_like(d), atol=1e-6)
     assert augment(x0, TrainConfig(), torch.Generator(), fr)[1] is fr
+
+
+def test_mfa_norm_standardises_each_channel_over_the_window():
+    """"mfa-norm+energy": the pooled mfa channels standardised over the window (the same
+    numbers as the Rust test `standardise_matches_the_python_reference_values`), the energy
+    pair as in "mfa+energy"; the config accepts it with the same width."""
+    p = ff.standardise(np.array([[1, 7], [2, 7], [3, 7], [4, 7]], np.float32))
+    np.testing.assert_allclose(p[:, 0], [-1.341587, -0.4471957, 0.4471957, 1.341587], atol=1e-6)
+    assert np.all(p[:, 1] == 0)
+    cfg = _frames_cfg("mfa-norm+energy")
+    assert cfg.denoiser.frame_dim == 50
+    m = random_model(cfg, 0)
+    a = (0.1 * np.random.default_rng(2).standard_normal(16000)).astype(np.float32)
+    _, f = ff.of_audio(m, a, 20)
+    _, raw = ff.of_audio(random_model(_frames_cfg(), 0), a, 20)
+    np.testing.assert_allclose(f[:, :48], ff.standardise(raw[:, :48]), atol=1e-6)
+    np.testing.assert_array_equal(f[:, 48:], raw[:, 48:])
+    np.testing.assert_allclose(f[:, :48].mean(0), 0, atol=1e-5)

@@ -162,13 +162,14 @@ pub struct DenoiserConfig {
     #[serde(default, skip_serializing_if = "is_zero")]
     pub attn_window: usize,
     /// Frame-level speech conditioning (ours, not MDM's): which speech features each motion
-    /// frame is given (`crate::frame_features::FrameFeatures`: "energy" or "mfa+energy"),
+    /// frame is given (`crate::frame_features::FrameFeatures`: "energy", "mfa+energy" or
+    /// "mfa-norm+energy"),
     /// embedded by `embed_frames` and added to that frame's token. "" (absent from the JSON):
     /// none, as MDM (the prosody vector is the only condition).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub frame_features: String,
     /// Values per frame of those features (`embed_frames`' input width): 0 without them, 2 for
-    /// "energy", `prosody_encoder.channels[-1] + 2` for "mfa+energy". 0 is absent from the JSON.
+    /// "energy", `prosody_encoder.channels[-1] + 2` for the mfa sets. 0 is absent from the JSON.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub frame_dim: usize,
 }

@@ -19,7 +19,10 @@
 //!   to the F frames there are; a motion frame past the last fbank frame takes the last), in
 //!   float64.
 //!
-//! "mfa+energy" is the mfa values followed by the two energy values ([`features`]).
+//! "mfa+energy" is the mfa values followed by the two energy values ([`features`]);
+//! "mfa-norm+energy" standardises each pooled mfa channel over the window's frames first
+//! ([`standardise`]: the channel's mean and scale, which carry the speaker and the microphone,
+//! removed; its course through the window kept).
 
 use ndarray::{Array2, ArrayView2, s};
 
@@ -36,6 +39,8 @@ pub const ENERGY_FEATURES: usize = 2;
 pub const FLOOR_DB: f64 = -60.0;
 /// Added to the mean square before the log (digital silence is -100 dB, then floored).
 const POWER_EPS: f64 = 1e-10;
+/// Added to a channel's variance before [`standardise`] divides by its square root.
+pub const NORM_EPS: f64 = 1e-4;
 
 /// A frame-feature set (`denoiser.frame_features`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -45,18 +50,23 @@ pub enum FrameFeatures {
     /// "mfa+energy": the pooled `mfa` output of the prosody encoder ([`pool_fbank_frames`])
     /// followed by the energy pair, `channels[-1] + 2` values.
     MfaEnergy,
+    /// "mfa-norm+energy": as [`FrameFeatures::MfaEnergy`] with each mfa channel standardised
+    /// over the window's frames ([`standardise`]).
+    MfaNormEnergy,
 }
 
 impl FrameFeatures {
-    /// The set named by a config string: `""` is none (`Ok(None)`); anything but "energy" and
-    /// "mfa+energy" is an [`Error::Config`] naming `denoiser.frame_features`.
+    /// The set named by a config string: `""` is none (`Ok(None)`); anything but "energy",
+    /// "mfa+energy" and "mfa-norm+energy" is an [`Error::Config`] naming
+    /// `denoiser.frame_features`.
     pub fn parse(kind: &str) -> Result<Option<Self>> {
         match kind {
             "" => Ok(None),
             "energy" => Ok(Some(Self::Energy)),
             "mfa+energy" => Ok(Some(Self::MfaEnergy)),
+            "mfa-norm+energy" => Ok(Some(Self::MfaNormEnergy)),
             other => Err(Error::Config(format!(
-                "denoiser.frame_features = {other:?}; expected \"\" (none), \"energy\" or \"mfa+energy\""
+                "denoiser.frame_features = {other:?}; expected \"\" (none), \"energy\", \"mfa+energy\" or \"mfa-norm+energy\""
             ))),
         }
     }
@@ -66,6 +76,7 @@ impl FrameFeatures {
         match self {
             Self::Energy => "energy",
             Self::MfaEnergy => "mfa+energy",
+            Self::MfaNormEnergy => "mfa-norm+energy",
         }
     }
 
@@ -74,13 +85,13 @@ impl FrameFeatures {
     pub fn dim(self, mfa_channels: usize) -> usize {
         match self {
             Self::Energy => ENERGY_FEATURES,
-            Self::MfaEnergy => mfa_channels.saturating_add(ENERGY_FEATURES),
+            Self::MfaEnergy | Self::MfaNormEnergy => mfa_channels.saturating_add(ENERGY_FEATURES),
         }
     }
 
     /// Whether the set needs the encoder's `mfa` output.
     pub fn needs_mfa(self) -> bool {
-        self == Self::MfaEnergy
+        self != Self::Energy
     }
 }
 
@@ -141,9 +152,22 @@ pub fn pool_fbank_frames(mfa: ArrayView2<f32>, frames: usize) -> Array2<f32> {
     out
 }
 
+/// Each column of `p [N, C]` minus its mean over the N rows, over `sqrt(population variance +`
+/// [`NORM_EPS`]`)`, in float64, rounded once (`frame_features.standardise`).
+pub fn standardise(p: &mut Array2<f32>) {
+    let n = p.nrows().max(1) as f64;
+    for mut col in p.columns_mut() {
+        let mu = col.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+        let var = col.iter().map(|&v| (f64::from(v) - mu).powi(2)).sum::<f64>() / n;
+        let inv = 1.0 / (var + NORM_EPS).sqrt();
+        col.mapv_inplace(|v| ((f64::from(v) - mu) * inv) as f32);
+    }
+}
+
 /// The `[frames, dim]` features of kind `kind` of a window whose 16 kHz samples are exactly
 /// `samples`; `mfa` is the encoder's `[C, F]` output on those samples (needed for
-/// [`FrameFeatures::MfaEnergy`], an [`Error::InvalidArgument`] when missing).
+/// [`FrameFeatures::MfaEnergy`] and [`FrameFeatures::MfaNormEnergy`], an
+/// [`Error::InvalidArgument`] when missing).
 pub fn features(
     kind: FrameFeatures,
     samples: &[f32],
@@ -153,13 +177,20 @@ pub fn features(
     let en = energy(samples, frames);
     match kind {
         FrameFeatures::Energy => Ok(en),
-        FrameFeatures::MfaEnergy => {
+        FrameFeatures::MfaEnergy | FrameFeatures::MfaNormEnergy => {
             let mfa = mfa.ok_or_else(|| {
-                Error::InvalidArgument("frame features \"mfa+energy\" need the encoder's mfa output".into())
+                Error::InvalidArgument(format!(
+                    "frame features {:?} need the encoder's mfa output",
+                    kind.name()
+                ))
             })?;
             let c = mfa.nrows();
+            let mut pooled = pool_fbank_frames(mfa, frames);
+            if kind == FrameFeatures::MfaNormEnergy {
+                standardise(&mut pooled);
+            }
             let mut out = Array2::<f32>::zeros((frames, c + ENERGY_FEATURES));
-            out.slice_mut(s![.., ..c]).assign(&pool_fbank_frames(mfa, frames));
+            out.slice_mut(s![.., ..c]).assign(&pooled);
             out.slice_mut(s![.., c..]).assign(&en);
             Ok(out)
         }
@@ -283,5 +314,30 @@ mod tests {
         assert_eq!(features(FrameFeatures::Energy, &x, 3, None).unwrap(), energy(&x, 3));
         let e = features(FrameFeatures::MfaEnergy, &x, 3, None).expect_err("no mfa");
         assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
+        // "mfa-norm+energy": the pooled channels standardised over the window, energy as is
+        let norm = features(FrameFeatures::MfaNormEnergy, &x, 3, Some(mfa.view())).unwrap();
+        let mut pooled = pool_fbank_frames(mfa.view(), 3);
+        standardise(&mut pooled);
+        assert_eq!(norm.slice(s![.., ..4]), pooled);
+        assert_eq!(norm.slice(s![.., 4..]), energy(&x, 3));
+        assert_eq!(
+            FrameFeatures::parse("mfa-norm+energy").unwrap(),
+            Some(FrameFeatures::MfaNormEnergy)
+        );
+        assert!(FrameFeatures::MfaNormEnergy.needs_mfa());
+        assert_eq!(FrameFeatures::MfaNormEnergy.dim(48), 50);
+    }
+
+    #[test]
+    fn standardise_matches_the_python_reference_values() {
+        // Column [1, 2, 3, 4]: mean 2.5, variance 1.25, (x - 2.5) / sqrt(1.25 + 1e-4); a constant
+        // column becomes zeros (the same numbers are checked in test_frame_features.py).
+        let mut p = array![[1.0f32, 7.0], [2.0, 7.0], [3.0, 7.0], [4.0, 7.0]];
+        standardise(&mut p);
+        let want = [-1.341_587_f32, -0.447_195_7, 0.447_195_7, 1.341_587];
+        for (got, w) in p.column(0).iter().zip(want) {
+            assert!((got - w).abs() <= 1e-6, "{got} vs {w}");
+        }
+        assert!(p.column(1).iter().all(|&v| v == 0.0));
     }
 }

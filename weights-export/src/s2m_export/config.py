@@ -126,7 +126,7 @@ def frame_feature_dim(kind: str, mfa_channels: int) -> int:
         return 0
     if kind == "energy":
         return ENERGY_FEATURES
-    if kind == "mfa+energy":
+    if kind in ("mfa+energy", "mfa-norm+energy"):
         return mfa_channels + ENERGY_FEATURES
     raise ValueError(f"unknown frame_features {kind!r} (expected one of {FRAME_FEATURE_SETS})")
 

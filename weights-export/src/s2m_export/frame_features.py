@@ -15,7 +15,9 @@ A window of N motion frames reads the 16 kHz samples of those frames, `[b(0), b(
   fbank frames f in [10n // 3, 10(n+1) // 3) of motion frame n (clamped to the F frames there
   are; a motion frame past the last fbank frame takes the last), in float64.
 
-"mfa+energy" is the mfa values followed by the two energy values.
+"mfa+energy" is the mfa values followed by the two energy values. "mfa-norm+energy" standardises
+each pooled mfa channel over the window's N frames first: (x - mean) / sqrt(var + 1e-4), the
+population variance, in float64 (`standardise`).
 """
 
 from __future__ import annotations
@@ -73,16 +75,31 @@ def encode(encoder, g_mean: torch.Tensor, g_std: torch.Tensor, a16: np.ndarray
     return e, cap["mfa"][0].numpy()
 
 
+NORM_EPS = 1e-4
+
+
+def standardise(p: np.ndarray) -> np.ndarray:
+    """[N, C] -> each column minus its mean over the N frames, over sqrt(its population
+    variance + NORM_EPS) (float64 inside, float32 out)."""
+    x = p.astype(np.float64)
+    mu = x.mean(axis=0, keepdims=True)
+    var = ((x - mu) ** 2).mean(axis=0, keepdims=True)
+    return ((x - mu) / np.sqrt(var + NORM_EPS)).astype(np.float32)
+
+
 def features(kind: str, a16: np.ndarray, frames: int, mfa: np.ndarray | None = None) -> np.ndarray:
     """[frames, frame_dim] float32 of a window's audio `a16` (exactly its frames' samples);
     `mfa` is the encoder's [C, F] output on that audio (needed for "mfa+energy")."""
     en = energy(a16, frames)
     if kind == "energy":
         return en
-    if kind == "mfa+energy":
+    if kind in ("mfa+energy", "mfa-norm+energy"):
         if mfa is None:
-            raise ValueError("frame_features 'mfa+energy' needs the encoder's mfa output")
-        return np.concatenate([pool_fbank_frames(mfa, frames), en], axis=1)
+            raise ValueError(f"frame_features {kind!r} needs the encoder's mfa output")
+        pooled = pool_fbank_frames(mfa, frames)
+        if kind == "mfa-norm+energy":
+            pooled = standardise(pooled)
+        return np.concatenate([pooled, en], axis=1)
     raise ValueError(f"unknown frame_features {kind!r}")
 
 
