@@ -83,3 +83,30 @@ if [ "${SCRATCH:-0}" = 1 ]; then
   cp "$run/eval/metrics.json" "$RESULTS/metrics-scratch-mfa+energy-3500.json"
   cp "$run/eval/timing.json" "$RESULTS/timing-scratch-mfa+energy-3500.json"
 fi
+# With LONG=1, the two mfa designs at 2000 steps (the other settings as above; RESULTS.md
+# "Two designs and the ablation" and "Speaker-normalised mfa").
+if [ "${LONG:-0}" = 1 ]; then
+  for kind in mfa+energy mfa-norm+energy; do
+    run="$OUT/$kind-2000"
+    if [ ! -f "$run/model.safetensors" ]; then
+      resume=(); [ ! -f "$run/checkpoint.pt" ] || resume=(--resume "$run/checkpoint.pt")
+      $PY -m s2m_export train --talkshow "$DATA" --preset cpu-demo --attn-dropout 0 \
+          --min-clip-frames 90 --threads "${THREADS:-2}" --encoder "$BASE" --init "$BASE" \
+          --attn-window 8 --lr 1e-3 --steps 2000 --checkpoint-every 250 --pos-offset 300 \
+          --frame-features "$kind" --out "$run" "${resume[@]}"
+    fi
+    if [ ! -f "$run/eval/timing.json" ]; then
+      $PY -m s2m_export finalize "$run/model.safetensors" --half -o "$run/model-f16.safetensors"
+      $PY -m s2m_export evaluate --model "$run/model-f16.safetensors" --talkshow "$DATA" \
+          --wav assets/hello.wav --samples 4 --sampler ddim --steps 20 --min-clip-frames 90 \
+          --threads "${THREADS:-2}" --out "$run/eval"
+      $PY -m s2m_export timing --model "$run/model-f16.safetensors" --talkshow "$DATA" \
+          --speech "$SPEECH/librispeech_3436-172162-0000.hq.ogg" \
+          --speech "$SPEECH/librispeech_5703-47212-0000.hq.ogg" \
+          --speech "$SPEECH/talkshow_demo_1st-page.wav" --seeds 3 --long-seconds 0 \
+          --threads "${THREADS:-2}" --out "$run/eval"
+    fi
+    cp "$run/eval/metrics.json" "$RESULTS/metrics-$kind-2000.json"
+    cp "$run/eval/timing.json" "$RESULTS/timing-$kind-2000.json"
+  done
+fi
