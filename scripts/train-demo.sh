@@ -9,8 +9,8 @@
 # model is the bundled one. With FRAME_STEPS=N (default 0: off, because no frame-conditioned
 # model has met the bundled model's bars yet, weights-export/RESULTS.md), stage 4 trains N
 # more steps (2000 in the trials) at lr 1e-3 with frame-level speech conditioning
-# (`--frame-features mfa+energy`: the prosody encoder's frame-level output and the speech level
-# of each motion frame, added to its token) and random absolute positions (`--pos-offset 300`:
+# (`--frame-features mfa-norm+energy`: the prosody encoder's frame-level output, each channel
+# standardised over the window, and the speech level of each motion frame, added to its token) and random absolute positions (`--pos-offset 300`:
 # the frames' positional-encoding rows start anywhere in 1..301, so that position is no key to
 # a memorised window), from stage 3's weights in half precision (what shipped before; its
 # embed_frames starts at zero).
@@ -82,7 +82,7 @@ if [ "${FRAME_STEPS:-0}" -gt 0 ]; then
     [ ! -f "$RUN/checkpoint.pt" ] || resume=(--resume "$RUN/checkpoint.pt")
     $PY -m s2m_export train "${COMMON[@]}" --encoder "$RUN/stage3/model-f16.safetensors" \
         --init "$RUN/stage3/model-f16.safetensors" --attn-window 8 --lr 1e-3 \
-        --steps "$FRAME_STEPS" --checkpoint-every 250 --frame-features mfa+energy \
+        --steps "$FRAME_STEPS" --checkpoint-every 250 --frame-features mfa-norm+energy \
         --pos-offset 300 --max-minutes "$(minutes_to 148)" --out "$RUN" "${resume[@]}"
   fi
 else
