@@ -153,47 +153,32 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
 
         // The frame embedding of every row, once for all steps: the conditional rows from the
         // request's features, the null rows (zero features) the null frame embedding.
-        let emb_width = match req.frame_features {
-            Some(feats) => {
-                let cond = self.denoiser.frame_embedding(feats)?;
-                let width = cond.dim().2;
-                if cond.dim() != (batch, frames, width) {
-                    return Err(Error::Internal(format!(
-                        "frame embedding has shape {:?}, expected [{batch}, {frames}, _]",
-                        cond.shape()
-                    )));
+        let mut emb_width = None;
+        if let Some(feats) = req.frame_features {
+            let cond = self.denoiser.frame_embedding(feats)?;
+            let width = cond.dim().2;
+            let cond = cond
+                .as_slice()
+                .filter(|c| c.len() == batch * frames * width)
+                .ok_or_else(|| Error::Internal(format!("frame embedding of shape {:?}", cond.shape())))?;
+            self.frame_emb.clear();
+            self.frame_emb.extend_from_slice(cond);
+            if guided {
+                let null = self.denoiser.null_frame_embedding()?;
+                let null = null
+                    .as_slice()
+                    .filter(|n| n.len() == width)
+                    .ok_or_else(|| Error::Internal(format!("null frame embedding of {} values", null.len())))?;
+                for _ in 0..batch * frames {
+                    self.frame_emb.extend_from_slice(null);
                 }
-                let cond_len = cond.len();
-                self.frame_emb.resize(rows * frames * width, 0.0);
-                let (head, tail) = self.frame_emb.split_at_mut(cond_len);
-                for (o, &v) in head.iter_mut().zip(cond.iter()) {
-                    *o = v;
-                }
-                if guided {
-                    let null = self.denoiser.null_frame_embedding()?;
-                    if null.len() != width {
-                        return Err(Error::Internal(format!(
-                            "null frame embedding has {} values, the frame embedding {width}",
-                            null.len()
-                        )));
-                    }
-                    for row in tail.chunks_exact_mut(width) {
-                        for (o, &v) in row.iter_mut().zip(null.iter()) {
-                            *o = v;
-                        }
-                    }
-                }
-                Some(width)
             }
-            None => None,
-        };
-        let frame_emb = match emb_width {
-            Some(w) => Some(
-                ArrayView3::from_shape((rows, frames, w), &self.frame_emb[..rows * frames * w])
-                    .map_err(|e| Error::Internal(e.to_string()))?,
-            ),
-            None => None,
-        };
+            emb_width = Some(width);
+        }
+        let frame_emb = emb_width
+            .map(|w| ArrayView3::from_shape((rows, frames, w), &self.frame_emb[..]))
+            .transpose()
+            .map_err(|e| Error::Internal(e.to_string()))?;
 
         // Denoiser inputs, preallocated: x_t (duplicated for the null pass) and the prosody rows.
         let mut x_in = Array3::<f32>::zeros((rows, frames, dim));
