@@ -162,6 +162,15 @@ impl Generator {
         &self.description
     }
 
+    /// The GPU adapter the sampler runs on (its name, backend and device type), or `None` on
+    /// the CPU path.
+    pub fn adapter_info(&self) -> Option<&wgpu::AdapterInfo> {
+        match &self.backend {
+            Backend::Cpu => None,
+            Backend::Gpu(g) => Some(g.denoiser().context().adapter_info()),
+        }
+    }
+
     /// Start a streaming generation: push audio chunks at `sample_rate` (any rate, mono) as
     /// they arrive, get motion chunks back as windows complete ([`s2m_core::windowed`]).
     /// `opts.window` and `opts.observer` apply; memory stays bounded however long the stream.

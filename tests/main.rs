@@ -87,21 +87,52 @@ fn cpu_and_gpu_generators_agree() {
     }
 }
 
+/// `Device::Auto` never samples on a software adapter (lavapipe, WARP, SwiftShader: wgpu's
+/// `DeviceType::Cpu`). The adapters are listed here with wgpu itself, not through the call
+/// `Device::Auto` makes; the assertion is on the device type of the adapter actually chosen.
+/// On a machine whose only adapter is software (CI: lavapipe) the generator must be on the CPU.
 #[test]
 fn auto_never_picks_a_software_adapter() {
+    use s2m::wgpu;
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle().with_env());
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    let infos: Vec<wgpu::AdapterInfo> = pollster::block_on(instance.enumerate_adapters(backends))
+        .iter()
+        .map(wgpu::Adapter::get_info)
+        .collect();
+    let listed: Vec<String> = infos
+        .iter()
+        .map(|i| format!("{} ({:?})", i.name, i.device_type))
+        .collect();
     let g = Generator::new(model(), Device::Auto).unwrap();
-    let hardware = GpuContext::new(AdapterPolicy::HardwareOnly).is_ok();
-    if hardware {
+    match g.adapter_info() {
+        Some(info) => assert_ne!(
+            info.device_type,
+            wgpu::DeviceType::Cpu,
+            "Device::Auto chose the software adapter {:?}; adapters: {listed:?}",
+            info.name
+        ),
+        None => {
+            let hardware: Vec<&String> = infos
+                .iter()
+                .zip(&listed)
+                .filter(|(i, _)| i.device_type != wgpu::DeviceType::Cpu)
+                .map(|(_, l)| l)
+                .collect();
+            // A hardware adapter that failed to take the model falls back to the CPU (logged);
+            // with none, the CPU is the only right answer.
+            assert!(
+                hardware.is_empty() || g.backend_description().starts_with("CPU"),
+                "{}",
+                g.backend_description()
+            );
+        }
+    }
+    if std::env::var_os("S2M_REQUIRE_GPU").is_some() {
+        // CI has lavapipe: the case this test exists for (a software adapter present) is exercised.
         assert!(
-            g.backend_description().starts_with("GPU"),
-            "{}",
-            g.backend_description()
-        );
-    } else {
-        assert!(
-            g.backend_description().starts_with("CPU"),
-            "{}",
-            g.backend_description()
+            infos.iter().any(|i| i.device_type == wgpu::DeviceType::Cpu),
+            "S2M_REQUIRE_GPU is set but no software adapter is listed: {listed:?}"
         );
     }
 }

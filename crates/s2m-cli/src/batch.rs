@@ -5,7 +5,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use s2m::core::pipeline::AudioInput;
 
 use crate::outputs::Plan;
 use crate::{BatchArgs, setup};
@@ -43,9 +42,10 @@ pub fn run(a: BatchArgs) -> Result<()> {
             }
             let bar = crate::progress::Bar::new(a.common.quiet, input);
             opts.observer = bar.observer();
-            let motion = generator.generate(&AudioInput::Path(input), &opts);
+            let audio_16k = plan.html_audio(input, opts.downmix)?;
+            let motion = generator.generate(&crate::outputs::input(input, audio_16k.as_deref()), &opts);
             bar.finish();
-            plan.write(&motion?, input, &skeleton, opts.downmix)?;
+            plan.write(&motion?, input, audio_16k.as_deref(), &skeleton)?;
             Ok(true)
         })();
         match result {

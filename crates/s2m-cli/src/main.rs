@@ -424,10 +424,11 @@ fn generate(a: GenerateArgs) -> Result<()> {
     }
     let bar = progress::Bar::new(a.common.quiet, &a.audio);
     opts.observer = bar.observer();
-    let motion = generator.generate(&AudioInput::Path(&a.audio), &opts);
+    let audio_16k = plan.html_audio(&a.audio, opts.downmix)?;
+    let motion = generator.generate(&outputs::input(&a.audio, audio_16k.as_deref()), &opts);
     bar.finish();
     let motion = motion?;
-    plan.write(&motion, &a.audio, &skeleton, opts.downmix)
+    plan.write(&motion, &a.audio, audio_16k.as_deref(), &skeleton)
 }
 
 /// `[N, 129]` → x_T only; `[K+1, N, 129]` → x_T and K step draws. Both become batch 1.

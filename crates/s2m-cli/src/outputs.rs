@@ -50,9 +50,35 @@ impl Plan {
             .collect()
     }
 
-    /// Write every output of `motion` (generated from `audio`).
-    pub fn write(&self, motion: &Motion, audio: &Path, skeleton: &Skeleton, downmix: Downmix) -> Result<()> {
-        let mut audio_16k: Option<Vec<f32>> = None;
+    /// The 16 kHz audio an `.html` output embeds, or `None` when the plan has none. The length
+    /// limit is checked from the file's header before anything is decoded (and once more on
+    /// the decoded samples, for an MP3 whose header only estimates it); the file is then
+    /// decoded once, and the same samples feed the generator ([`input`]) and the page.
+    pub fn html_audio(&self, audio: &Path, downmix: Downmix) -> Result<Option<Vec<f32>>> {
+        let Some((html, _)) = self.outputs.iter().find(|(_, k)| *k == Kind::Html) else {
+            return Ok(None);
+        };
+        let too_long = |secs: f64| -> Result<()> {
+            if secs > MAX_HTML_SECONDS {
+                bail!(
+                    "{}: an .html preview embeds its audio; {secs:.0} s is over the {MAX_HTML_SECONDS:.0} s limit (write .glb or .bvh instead)",
+                    html.display()
+                );
+            }
+            Ok(())
+        };
+        let info = s2m::core::audio::probe_audio(audio)?;
+        if let Some(frames) = info.frames {
+            too_long(frames as f64 / f64::from(info.sample_rate))?;
+        }
+        let a = s2m::core::pipeline::load_16k(&AudioInput::Path(audio), downmix)?;
+        too_long(a.len() as f64 / f64::from(s2m::core::audio::SAMPLE_RATE))?;
+        Ok(Some(a))
+    }
+
+    /// Write every output of `motion`, generated from `audio` (the preview's title); `audio_16k`
+    /// is [`Plan::html_audio`]'s result.
+    pub fn write(&self, motion: &Motion, audio: &Path, audio_16k: Option<&[f32]>, skeleton: &Skeleton) -> Result<()> {
         for (path, kind) in &self.outputs {
             match kind {
                 Kind::Npy if self.num_samples == 1 => {
@@ -72,18 +98,12 @@ impl Plan {
                     }
                 }
                 Kind::Html => {
-                    if audio_16k.is_none() {
-                        let a = s2m::core::pipeline::load_16k(&AudioInput::Path(audio), downmix)?;
-                        let secs = a.len() as f64 / f64::from(s2m::core::audio::SAMPLE_RATE);
-                        if secs > MAX_HTML_SECONDS {
-                            bail!(
-                                "{}: an .html preview embeds its audio; {secs:.0} s is over the {MAX_HTML_SECONDS:.0} s limit (write .glb or .bvh instead)",
-                                path.display()
-                            );
-                        }
-                        audio_16k = Some(a);
-                    }
-                    let a = audio_16k.as_deref().unwrap_or_default();
+                    let Some(a) = audio_16k else {
+                        bail!(
+                            "{}: internal error: the preview's audio was not decoded",
+                            path.display()
+                        );
+                    };
                     let title = audio
                         .file_name()
                         .map(|n| n.to_string_lossy().into_owned())
@@ -98,6 +118,18 @@ impl Plan {
             }
         }
         Ok(())
+    }
+}
+
+/// What the generator reads: the samples [`Plan::html_audio`] decoded, else the file itself
+/// (decoded as a stream when long).
+pub fn input<'a>(audio: &'a Path, audio_16k: Option<&'a [f32]>) -> AudioInput<'a> {
+    match audio_16k {
+        Some(samples) => AudioInput::Samples {
+            samples,
+            sample_rate: s2m::core::audio::SAMPLE_RATE,
+        },
+        None => AudioInput::Path(audio),
     }
 }
 

@@ -195,6 +195,82 @@ fn every_output_format_in_one_run_is_written_and_reads_back() {
     assert!(!html.contains("https://") && !html.contains("http://"));
 }
 
+/// `.html` decodes the audio once: the generator reads the samples the page embeds, so the
+/// motion equals a run without `.html` bit for bit (metric: exact equality of the `.npy`,
+/// resampled and windowed audio included: 5 s at 22.05 kHz is three of the fixture's windows).
+#[test]
+fn an_html_preview_decodes_once_and_changes_no_motion() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    write_wav(&d("in.wav"), 5.0, 22_050);
+    let (input, model) = (d("in.wav"), model());
+    let run = |outs: &[&Path]| {
+        let mut args = vec!["generate", p(&input), "--model", &model, "--steps", "2"];
+        for o in outs {
+            args.extend(["-o", p(o)]);
+        }
+        ok(&s2m(&args));
+    };
+    run(&[&d("alone.npy")]);
+    run(&[&d("with.npy"), &d("with.html")]);
+    let (alone, with) = (read_npy2(&d("alone.npy")), read_npy2(&d("with.npy")));
+    assert_eq!(alone.nrows(), 150);
+    let worst = alone
+        .iter()
+        .zip(with.iter())
+        .enumerate()
+        .map(|(i, (a, b))| ((a - b).abs(), i))
+        .fold((0.0f32, 0), |m, x| if x.0 > m.0 { x } else { m });
+    assert!(
+        worst.0 == 0.0,
+        "motion differs with .html: worst |diff| {} at flat index {}",
+        worst.0,
+        worst.1
+    );
+}
+
+/// The preview's 30-minute limit is checked from the header, before decoding or sampling: a
+/// WAV whose header claims 31 minutes (its data cut after 1 s) is refused by the limit itself,
+/// and nothing is written.
+#[test]
+fn an_html_preview_of_too_long_audio_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    let rate = 8000u32;
+    let claimed = rate * 60 * 31 * 2; // bytes of 16-bit mono
+    let mut wav = Vec::new();
+    wav.extend_from_slice(b"RIFF");
+    wav.extend_from_slice(&(36 + claimed).to_le_bytes());
+    wav.extend_from_slice(b"WAVEfmt ");
+    wav.extend_from_slice(&16u32.to_le_bytes());
+    wav.extend_from_slice(&1u16.to_le_bytes()); // PCM
+    wav.extend_from_slice(&1u16.to_le_bytes()); // mono
+    wav.extend_from_slice(&rate.to_le_bytes());
+    wav.extend_from_slice(&(rate * 2).to_le_bytes());
+    wav.extend_from_slice(&2u16.to_le_bytes());
+    wav.extend_from_slice(&16u16.to_le_bytes());
+    wav.extend_from_slice(b"data");
+    wav.extend_from_slice(&claimed.to_le_bytes());
+    wav.extend((0..rate).flat_map(|i| (((i as f32 * 0.05).sin() * 8000.0) as i16).to_le_bytes()));
+    std::fs::write(d("long.wav"), &wav).unwrap();
+    let out = s2m(&[
+        "generate",
+        p(&d("long.wav")),
+        "--model",
+        &model(),
+        "--steps",
+        "2",
+        "-o",
+        p(&d("m.npy")),
+        "-o",
+        p(&d("m.html")),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
+    assert!(stderr.contains("1860 s is over the 1800 s limit"), "stderr: {stderr}");
+    assert!(!d("m.npy").exists() && !d("m.html").exists(), "an output was written");
+}
+
 #[test]
 fn several_samples_write_one_file_each_and_differ() {
     let dir = tempfile::tempdir().unwrap();
