@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The paper's ablations at small scale (weights-export/README.md "Ablations"): two denoisers
+# The paper's ablations at small scale (weights-export/RESULTS.md "Ablations"): two denoisers
 # with the demo's config and seed (the cpu-demo preset with train-demo.sh's --attn-dropout 0
 # --min-clip-frames 90), trained for $STEPS steps, identical but for lambda_vel (0.5 vs 0), each
 # evaluated with CFG 2.5 and without CFG (guidance 1). Uses the demo run's frozen prosody

@@ -1,27 +1,34 @@
 #!/usr/bin/env bash
-# The sampler table of README "Choosing the sampler": the demo model evaluated (the training
-# issue's metrics, weights-export/README.md "Evaluation") with DDPM over all 1000 steps and DDIM
-# at 10, 20 (scripts/evaluate-demo.sh's run, the CLI's default), 50 and 100 steps, on the
-# float16 file that ships. About 30 minutes on 2 cores after evaluate-demo.sh. Writes
-# weights-export/results/sampler/sampler.md.
+# The sampler table of weights-export/RESULTS.md "Choosing the sampler" (README "Choosing the
+# sampler" states its conclusion): the shipped model, assets/models/s2m-demo.safetensors,
+# evaluated (the training issue's metrics, weights-export/README.md "Evaluation") with DDPM over
+# all 1000 steps and DDIM at 10, 20 (the CLI's default), 50 and 100 steps. About 30-40 minutes
+# on 2 cores. Writes weights-export/results/sampler/: sampler.md (the table and the weights it
+# measured) and one metrics JSON per sampler, each naming the weights it measured
+# (`model_weights_sha256`), which weights-export/tests/test_shipped.py checks against the
+# shipped file.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${S2M_DATA:-../shared/data/talkshow-clips}
-RUN=${RUN:-runs/demo}
+MODEL=${MODEL:-assets/models/s2m-demo.safetensors}
+WORK=${WORK:-runs/sampler}
+OUT=weights-export/results/sampler
 PY=.venv/bin/python
-[ -f "$RUN/eval/metrics.json" ] || { echo "missing $RUN/eval: run scripts/evaluate-demo.sh" >&2; exit 1; }
-d="$RUN/eval-ddpm1000"
-[ -f "$d/metrics.json" ] || $PY -m s2m_export evaluate --model "$RUN/model-f16.safetensors" --talkshow "$DATA" \
-    --wav assets/hello.wav --samples 4 --sampler ddpm --steps 1000 --min-clip-frames 90 \
-    --threads "${THREADS:-0}" --out "$d"
-runs=("DDPM-1000=$d")
-for k in 10 20 50 100; do
-  d="$RUN/eval-ddim$k"
-  [ "$k" != 20 ] || d="$RUN/eval"
-  [ -f "$d/metrics.json" ] || $PY -m s2m_export evaluate --model "$RUN/model-f16.safetensors" --talkshow "$DATA" \
-      --wav assets/hello.wav --samples 4 --sampler ddim --steps "$k" --min-clip-frames 90 \
+runs=()
+for s in ddpm1000 ddim10 ddim20 ddim50 ddim100; do
+  d="$WORK/$s"
+  case $s in
+    ddpm*) args=(--sampler ddpm --steps "${s#ddpm}"); label="DDPM-${s#ddpm}" ;;
+    *) args=(--sampler ddim --steps "${s#ddim}"); label="DDIM-${s#ddim}" ;;
+  esac
+  [ -f "$d/metrics.json" ] || $PY -m s2m_export evaluate --model "$MODEL" --talkshow "$DATA" \
+      --wav assets/hello.wav --samples 4 "${args[@]}" --min-clip-frames 90 \
       --threads "${THREADS:-0}" --out "$d"
-  runs+=("DDIM-$k=$d")
+  runs+=("$label=$d")
 done
-mkdir -p weights-export/results/sampler
-$PY -m s2m_export compare -o weights-export/results/sampler/sampler.md "${runs[@]}"
+mkdir -p "$OUT"
+$PY -m s2m_export compare -o "$OUT/sampler.md" "${runs[@]}"
+for s in ddpm1000 ddim10 ddim20 ddim50 ddim100; do cp "$WORK/$s/metrics.json" "$OUT/$s.json"; done
+digest=$($PY -c 'import sys; from s2m_export.export import weights_digest; print(weights_digest(sys.argv[1]))' "$MODEL")
+printf '\nMeasured on `%s`, weights sha256 `%s` (tensors and config: `export.weights_digest`), by `scripts/sampler-table.sh`.\n' \
+    "$MODEL" "$digest" >> "$OUT/sampler.md"

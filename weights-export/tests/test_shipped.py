@@ -38,6 +38,10 @@ MIN_TIMING_GAP = 0.0  # the validation clip's gap (mean of the seeds) must be po
 SPEED_RATIO = (0.25, 4.0)  # speed, generated / real, within 4x (the issue's bar)
 
 
+SAMPLER = ROOT / "weights-export" / "results" / "sampler"
+SAMPLERS = ("ddpm1000", "ddim10", "ddim20", "ddim50", "ddim100")
+
+
 def test_results_name_the_shipped_weights():
     digest = weights_digest(SHIPPED)
     for name in ("metrics.json", "timing.json"):
@@ -45,6 +49,37 @@ def test_results_name_the_shipped_weights():
         assert res.get("model_weights_sha256") == digest, (
             f"{name} measured weights {res.get('model_weights_sha256')}, the shipped file has "
             f"{digest}: re-run scripts/evaluate-demo.sh")
+    # The sampler choice (README "Choosing the sampler") was measured on these weights too.
+    for s in SAMPLERS:
+        res = json.loads((SAMPLER / f"{s}.json").read_text())
+        assert res.get("model_weights_sha256") == digest, (
+            f"results/sampler/{s}.json measured weights {res.get('model_weights_sha256')}, the "
+            f"shipped file has {digest}: re-run scripts/sampler-table.sh")
+    assert f"weights sha256 `{digest}`" in (SAMPLER / "sampler.md").read_text()
+
+
+def test_readme_states_the_measured_numbers():
+    """Every number README.md states about the shipped model is the one in the results files
+    above (formatted as the README writes it), so a re-measurement that moves one fails here
+    until the README says the new value."""
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    res = json.loads((RESULTS / "metrics.json").read_text())
+    t = json.loads((RESULTS / "timing.json").read_text())["summary"]
+    v = list(res["validation"].values())
+    hands = [r["generated"]["hands"]["speed"] / r["real"]["hands"]["speed"] for r in v]
+    jitter = max(r["generated"][p]["jitter"] / r["real"][p]["jitter"] for r in v
+                 for p in ("body", "hands"))
+    u = res["unseen"]
+    claims = [
+        f"{min(hands):.2f}–{max(hands):.2f}× the real speakers' speed",
+        f"within {jitter:.2f}× their jitter",
+        f"{u['excited']['hands']['speed']:.3f} against {u['calm']['hands']['speed']:.3f} rad/s",
+        f"timing gap {t['timing_gap_validation_min']:.3f} on the validation clips and "
+        f"{t['timing_gap_speech']:.3f} on real recordings of other speakers",
+        f"up to {t['worst_snap']:.1f}× the local median; real motion ≤ {t['real_worst_snap']:.1f}×",
+    ]
+    missing = [c for c in claims if c not in readme]
+    assert not missing, f"README.md does not state the measured numbers: {missing}"
 
 
 def _generate(exe, wav, out, seed) -> np.ndarray:

@@ -65,7 +65,8 @@ pub(crate) fn io_err(source: std::io::Error) -> Error {
 
 /// An output format, chosen by the file's extension ([`Format::from_path`]).
 ///
-/// Non-exhaustive: more formats (an HTML preview) are planned.
+/// Non-exhaustive: formats may be added. The HTML preview ([`html::write_html_page`]) is not one:
+/// it embeds the audio as well as the motion, so it has its own writer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[non_exhaustive]
 pub enum Format {
