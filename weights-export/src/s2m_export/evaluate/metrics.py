@@ -216,6 +216,21 @@ def snap_ratio(m: np.ndarray, half: int = 15) -> float:
     return float(worst)
 
 
+def snap_ratio_at(m: np.ndarray, jumps, half: int = 15) -> float:
+    """`snap_ratio` over the jumps d[n] = |x[n+1] - x[n]| at the indices `jumps` only (e.g. a
+    windowed run's seams, `windowed.Seam.jumps`), each over the median jump of its ±`half`
+    neighbourhood of ALL jumps; nan when no index is inside the motion."""
+    d = np.linalg.norm(np.diff(m.astype(np.float64), axis=0), axis=1)
+    worst = float("nan")
+    for n in jumps:
+        if not 0 <= n < len(d):
+            continue
+        med = np.median(d[max(0, n - half):n + half + 1])
+        r = d[n] / med if med > 0 else (float("inf") if d[n] > 0 else 0.0)
+        worst = r if np.isnan(worst) else max(worst, r)
+    return float(worst)
+
+
 # Prominent beats: speech beats are peaks of the 5-frame-mean speech level (dB) that stand at
 # least SPEECH_BEAT_DB above their surroundings (stressed syllables); motion beats are peaks of
 # the smoothed whole-body speed that stand at least MOTION_BEAT_PROMINENCE × the clip's median

@@ -17,7 +17,13 @@ tests/README.md). Rows:
   the error of returning x_t unchanged, and the hand speed of its x0 relative to the clip's. A
   denoiser that generalises beats the copy at every t; one that has memorised its few training
   windows recalls them from x_t even at t = 900 (train rows far below the copy) and returns a
-  blend of them for clips it never saw, whatever x_t holds, which is what caps a sample's energy.
+  blend of them for clips it never saw, whatever x_t holds, which is what caps a sample's energy;
+- windowed generation (`--window-frames W`, off by default): the validation clips again, cut
+  into windows of W frames overlapping by `--overlap-frames` with a `--crossfade-frames`
+  crossfade, sampled by `s2m_export.windowed` (the PyTorch reference of the Rust windowed
+  sampler, portable noise) - the same metrics as the whole-clip rows beside them, and the snap
+  ratio over the whole motion and at the seams' handovers (`windowed.Seam.jumps`), with the
+  whole-clip samples' ratio at the same frames as the control.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import torch
 
 from .. import audio as audio_io
 from .. import frame_features as ff
+from .. import windowed as wnd
 from ..data import espeak, windows as win
 from ..data.clip import Clip
 from ..diffusion import Schedule, q_sample, sample
@@ -70,6 +77,9 @@ class EvalConfig:
     min_clip_frames: int = 0  # the training run's --min-clip-frames (fidelity's train rows)
     voices: tuple[str, ...] = tuple(VOICES)  # the unseen renditions' espeak-ng voices
     text: str = " ".join(SENTENCES)  # what they read
+    window: int = 0  # windowed rows: frames per window (0: none)
+    overlap: int = wnd.DEFAULT_OVERLAP  # frames shared with the previous window
+    crossfade: int = -1  # frames of crossfade (-1: windowed.default_crossfade(overlap))
 
 
 def prosody_of(model: S2MModel, a16: np.ndarray) -> torch.Tensor:
@@ -276,12 +286,89 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     result = {"model": model_path, "model_weights_sha256": weights_digest(model_path),
               "config": ec.__dict__, "summary": summary, "validation": rows,
               "unseen": style_rows, "unseen_per_voice": per_voice, "real_envelope": envelope,
-              "fidelity": fidelity,
-              "minutes": round((time.time() - t0) / 60, 1)}
+              "fidelity": fidelity}
+    if ec.window:
+        # Last, so that every number above is the same with windowed rows on or off.
+        result["windowed"] = windowed_section(model, val, ec, per_input, codes, real_val, log)
+        log(f"  windowed done ({time.time() - t0:.0f} s)")
+    result["minutes"] = round((time.time() - t0) / 60, 1)
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
     (out / "metrics.md").write_text(markdown(result))
     plot(result, out / "metrics.png")
     return result
+
+
+def crossfade_of(ec: EvalConfig) -> int:
+    """The crossfade in frames: `ec.crossfade`, or `windowed.default_crossfade` (the CLI's)."""
+    return ec.crossfade if ec.crossfade >= 0 else wnd.default_crossfade(ec.overlap)
+
+
+def windowed_section(model: S2MModel, val: list[Clip], ec: EvalConfig,
+                     whole: list[np.ndarray], codes, real_val: list[np.ndarray],
+                     log=print) -> dict:
+    """The validation clips generated in windows of `ec.window` frames (module docstring):
+    per clip and in summary, the whole-clip metrics of the windowed samples, and the snap
+    ratio over all jumps and at the seams' handovers, each beside the whole-clip samples'
+    (`whole[i]`: clip i's [K, n, 129]; `codes` the FGD autoencoder's; `real_val` the clips'
+    real motion). Clip i uses seed `ec.seed + i` as its whole-clip row does (another draw:
+    portable noise, window k moved by `windowed.WINDOW_SEED_STRIDE`)."""
+    c = crossfade_of(ec)
+    w, o, c = wnd.resolve(model.cfg.motion.max_frames, ec.window, ec.overlap, c)
+    rows: dict[str, dict] = {}
+    gen: list[np.ndarray] = []
+    per_input: list[np.ndarray] = []
+    pairs: list[tuple[np.ndarray, np.ndarray]] = []
+    snaps = {"windowed": [], "whole": []}
+    seam = {"windowed": [], "whole": []}
+    for i, clip in enumerate(val):
+        n = whole[i].shape[1]
+        a = clip.audio_span(0, n)
+        run = wnd.generate(model, a, sampler=ec.sampler, steps=ec.steps, eta=ec.eta,
+                           guidance=ec.guidance, seed=ec.seed + i, num_samples=ec.samples,
+                           window=w, overlap=o, crossfade=c)
+        s = run.motion
+        per_input.append(s)
+        gen += list(s)
+        pairs += [(a, m) for m in s]
+        jumps = [j for sm in run.seams for j in sm.jumps]
+        row = {"windows": len(run.spans), "seams": len(run.seams)}
+        for name, ms in (("windowed", s), ("whole", whole[i])):
+            sn = [M.snap_ratio(m) for m in ms]
+            sj = [M.snap_ratio_at(m, jumps) for m in ms] if jumps else [float("nan")]
+            snaps[name] += sn
+            seam[name] += sj
+            row[name] = {"snap_ratio": float(np.mean(sn)), "worst_snap": float(np.max(sn)),
+                         "seam_jump": float(np.mean(sj)), "worst_seam_jump": float(np.max(sj))}
+        row["generated"] = _mean_stats(list(s))
+        row["beat_align"] = float(np.nanmean([M.beat_align(a, m) for m in s]))
+        rows[f"val {clip.speaker}/{clip.name}"] = row
+        log(f"  windowed {clip.speaker}/{clip.name}: {len(run.spans)} windows, worst seam jump "
+            f"{row['windowed']['worst_seam_jump']:.1f}x (whole clip at the same frames "
+            f"{row['whole']['worst_seam_jump']:.1f}x)")
+    if not any(r["seams"] for r in rows.values()):
+        log(f"  windowed: no validation clip is longer than {w} frames, so no seam was measured")
+
+    def stats(name):
+        sj = np.asarray(seam[name], dtype=np.float64)
+        some = bool((~np.isnan(sj)).any())  # nan: a clip that fits one window has no seam
+        return {"snap_ratio": float(np.mean(snaps[name])), "worst_snap": float(np.max(snaps[name])),
+                "seam_jump": float(np.nanmean(sj)) if some else float("nan"),
+                "worst_seam_jump": float(np.nanmax(sj)) if some else float("nan")}
+
+    summary = {
+        "FGD": M.fgd(codes(real_val), codes(gen)),
+        "Var": M.sample_variance(per_input),
+        "MaxV": M.max_v(gen),
+        "beat_align": float(np.nanmean([r["beat_align"] for r in rows.values()])),
+        "energy_speed_r": float(np.nanmean([M.energy_speed_corr(a, m) for a, m in pairs])),
+        **stats("windowed"),
+    }
+    # The summary's energy_speed_r also pools the unseen speech: here the validation clips only.
+    whole_r = [M.energy_speed_corr(a, m) for (a, _), m in
+               zip(pairs, (m for s in whole for m in s))]
+    return {"window": w, "overlap": o, "crossfade": c, "summary": summary,
+            "whole_clip": {"energy_speed_r": float(np.nanmean(whole_r)), **stats("whole")},
+            "validation": rows}
 
 
 def _val_line(rows, c) -> str:
@@ -346,7 +433,31 @@ def markdown(res: dict) -> str:
             for t, f in per_t.items():
                 lines.append(f"| {split} | {t} | {f['mse']:.3f} | {f['copy_mse']:.3f} | "
                              f"{f['hand_speed_ratio']:.2f} |")
+    if "windowed" in res:
+        lines += windowed_markdown(res)
     return "\n".join(lines) + "\n"
+
+
+def windowed_markdown(res: dict) -> list[str]:
+    """The windowed rows beside the whole-clip ones (`windowed_section`)."""
+    wd = res["windowed"]
+    s, whole = wd["summary"], {**res["summary"], **wd["whole_clip"]}
+    lines = ["", f"Windowed generation of the validation clips (windows of {wd['window']} frames, "
+             f"overlap {wd['overlap']}, crossfade {wd['crossfade']}; `s2m_export.windowed`, "
+             "the reference of the Rust windowed sampler, portable noise). Snap: the worst "
+             "one-frame jump over its ±15-frame median (mean over samples); seam jump: the same "
+             "at the seams' handovers only, the whole-clip column at the same frames:", "",
+             "| metric | windowed | whole clip |", "|---|---:|---:|"]
+    lines += [f"| {k} | {_fmt(v)} | {_fmt(whole.get(k, float('nan')))} |" for k, v in s.items()]
+    lines += ["", "| input | windows | snap windowed / whole | seam jump windowed / whole | "
+              "hand speed windowed / whole |", "|---|---:|---|---|---|"]
+    for name, r in wd["validation"].items():
+        g = res["validation"].get(name, {}).get("generated", {}).get("hands", {})
+        lines.append(f"| {name} | {r['windows']} | {r['windowed']['snap_ratio']:.1f} / "
+                     f"{r['whole']['snap_ratio']:.1f} | {_fmt(r['windowed']['seam_jump'])} / "
+                     f"{_fmt(r['whole']['seam_jump'])} | {r['generated']['hands']['speed']:.3f} / "
+                     f"{_fmt(g.get('speed', float('nan')))} |")
+    return lines
 
 
 def plot(res: dict, path: Path) -> None:
@@ -405,6 +516,15 @@ def add_parser(sub) -> None:
                    help="comma-separated espeak-ng voices (LANG+VARIANT) of the unseen calm "
                         "and excited renditions (default: the three the denoiser never heard)")
     e.add_argument("--text", default=" ".join(SENTENCES), help="what the renditions read")
+    e.add_argument("--window-frames", type=int, default=0,
+                   help="also generate the validation clips in windows of this many frames "
+                        "(shorter than the clips, so seams occur) and report them beside the "
+                        "whole-clip rows (0: off)")
+    e.add_argument("--overlap-frames", type=int, default=wnd.DEFAULT_OVERLAP,
+                   help="frames each window shares with the previous one")
+    e.add_argument("--crossfade-frames", type=int, default=-1,
+                   help="frames of crossfade at each seam (default: s2m generate's, "
+                        "min(15, overlap - 1))")
     e.set_defaults(fn=_cmd)
 
 
@@ -416,13 +536,22 @@ def _cmd(a) -> int:
     ec = EvalConfig(sampler=a.sampler, steps=a.steps, eta=a.eta, guidance=a.guidance,
                     samples=a.samples, seed=a.seed, ae_steps=a.ae_steps,
                     min_clip_frames=a.min_clip_frames,
-                    voices=tuple(v for v in a.voices.split(",") if v), text=a.text)
+                    voices=tuple(v for v in a.voices.split(",") if v), text=a.text,
+                    window=a.window_frames, overlap=a.overlap_frames,
+                    crossfade=a.crossfade_frames)
     bad = [v for v in ec.voices if v.count("+") != 1 or not all(v.split("+"))]
     if not ec.voices or bad:
         raise SystemExit(f"evaluate: --voices needs LANG+VARIANT names (e.g. en-us+m3), got "
                          f"{a.voices!r}")
     if not ec.text.strip():
         raise SystemExit("evaluate: --text is empty")
+    if ec.window:
+        try:
+            wnd.resolve(load(a.model).cfg.motion.max_frames, ec.window, ec.overlap,
+                        crossfade_of(ec))
+        except ValueError as err:
+            raise SystemExit(f"evaluate: --window-frames/--overlap-frames/--crossfade-frames: "
+                             f"{err}")
     clips = load_sources(a.talkshow, a.beat2)
     import sys
 
