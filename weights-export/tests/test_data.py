@@ -15,12 +15,14 @@ import wave
 
 import numpy as np
 import pytest
+import torch
 
 from s2m_export import audio, cli
 from s2m_export.config import JOINT_NAMES, SMPLX_JOINTS
 from s2m_export.data import beat2, clip as clip_mod, espeak, features, safe_pickle, talkshow
 from s2m_export.data import windows as win
 from s2m_export.data.clip import Clip, DataError
+from s2m_export.train import denoiser as dn
 from s2m_export.train.denoiser import mirror
 
 from conftest import need_espeak, need_talkshow
@@ -65,6 +67,19 @@ def test_talkshow_real_clips_load(real_clips):
         assert float(c.motion.std(axis=0).max()) > 0.01, c.name
     ten = [c for c in real_clips if wav_seconds(root / c.speaker / c.name / f"{c.name}.wav") == 10]
     assert len(ten) == 6 and all(c.frames == 300 and len(c.audio) == 160000 for c in ten)
+
+
+def test_talkshow_real_pcm_audio_unchanged(real_clips):
+    """The shared clips are 16-bit PCM: their audio is exactly what the standard-library decoder
+    gave before the loaders read through soundfile (int16 / 32768, averaged, resampled)."""
+    root = need_talkshow()
+    for c in real_clips:
+        wav = root / c.speaker / c.name / f"{c.name}.wav"
+        with wave.open(str(wav), "rb") as w:
+            assert w.getsampwidth() == 2, wav
+        old = clip_mod.fit_audio(clip_mod.to_16k(*audio.read_wav(wav), str(wav)), c.frames,
+                                 str(wav))
+        np.testing.assert_array_equal(c.audio, old, err_msg=c.name)
 
 
 def test_talkshow_real_split(real_clips):
@@ -166,6 +181,63 @@ def test_talkshow_copy_loads(one_clip):
     np.testing.assert_array_equal(c2.motion, c.motion)
 
 
+def test_talkshow_list_wrapped_pickle(one_clip):
+    """A pickle of [dict] (or a tuple, or a longer list: element 0 is used, as TalkSHOW's own
+    mesh_dataset.py does) loads to the same motion as the bare dict - the real clip's dict,
+    torch storages and all, through the restricted unpickler (a live payload in element 1 is
+    still refused)."""
+    root, pkl, _, _, raw = one_clip
+    (bare,) = talkshow.load_dir(root)
+    for obj in ([raw], (raw,), [raw, {"body_pose_axis": np.zeros((3, 63))}, "more"]):
+        _write_pkl(pkl, obj)
+        (c,) = talkshow.load_dir(root)
+        np.testing.assert_array_equal(c.motion, bare.motion)
+        np.testing.assert_array_equal(c.audio, bare.audio)
+
+    class Payload:
+        def __reduce__(self):
+            import os
+
+            return os.system, ("true",)
+
+    _write_pkl(pkl, [raw, Payload()])
+    with pytest.raises(DataError, match="system"):
+        talkshow.load_dir(root)
+
+
+def test_talkshow_hand_components_per_side():
+    """Each side maps its own k PCA coefficients through the first k rows of its basis
+    (TalkSHOW: 12 and 12); here 12 left and 6 right, float64 reference, abs 1e-6."""
+    rng = np.random.default_rng(4)
+    left_b, right_b = (rng.standard_normal((45, 45)).astype(np.float32) for _ in range(2))
+    d = {"body_pose_axis": rng.standard_normal((5, 63)).astype(np.float32),
+         "left_hand_pose": rng.standard_normal((5, 12)).astype(np.float32),
+         "right_hand_pose": rng.standard_normal((5, 6)).astype(np.float32)}
+    m = talkshow.motion_from_pkl(d, left_b, right_b, "mem.pkl")
+    f64 = np.float64
+    np.testing.assert_allclose(m[:, 39:84], d["left_hand_pose"].astype(f64) @ left_b[:12],
+                               rtol=0, atol=1e-5)
+    np.testing.assert_allclose(m[:, 84:129], d["right_hand_pose"].astype(f64) @ right_b[:6],
+                               rtol=0, atol=1e-5)
+
+
+def test_talkshow_float_stereo_wav(one_clip):
+    """The clip's speech rewritten as a 22.05 kHz stereo IEEE-float WAV (format 3): read
+    through soundfile, averaged in float32 and resampled with torchaudio's resampler, exactly
+    (rtol = atol = 0)."""
+    import soundfile
+    import torchaudio.functional as taF
+
+    root, _, wav, _, _ = one_clip
+    x = (0.2 * np.random.default_rng(5).standard_normal((44100, 2))).astype(np.float32)
+    soundfile.write(str(wav), x, 22050, subtype="FLOAT")
+    assert _fmt_tag(wav) == 3
+    (c,) = talkshow.load_dir(root)
+    mono = ((x[:, 0] + x[:, 1]) / np.float32(2)).astype(np.float32)
+    want = taF.resample(torch.from_numpy(mono), 22050, 16000).numpy()[:32000]
+    np.testing.assert_array_equal(c.audio, want)
+
+
 def _corrupt(kind: str, root, pkl, wav, js, raw):
     """Damage the copy one way; returns the path the error must name."""
     rng = np.random.default_rng(0)
@@ -177,7 +249,9 @@ def _corrupt(kind: str, root, pkl, wav, js, raw):
     elif kind == "random_pkl":
         pkl.write_bytes(rng.bytes(5000))
     elif kind == "not_a_dict":
-        _write_pkl(pkl, [m["body_pose_axis"]])
+        _write_pkl(pkl, [m["body_pose_axis"]])  # a list, but its first element is no dict
+    elif kind == "empty_list":
+        _write_pkl(pkl, [])
     elif kind == "missing_body_pose_axis":
         del m["body_pose_axis"]
         _write_pkl(pkl, m)
@@ -224,7 +298,7 @@ def _corrupt(kind: str, root, pkl, wav, js, raw):
 
 
 CORRUPTIONS = ["truncated_pkl", "empty_pkl", "random_pkl", "damaged_storage", "huge_length",
-               "not_a_dict", "missing_body_pose_axis",
+               "not_a_dict", "empty_list", "missing_body_pose_axis",
                "body_pose_axis_shape", "hand_frames", "nan_motion", "wav_length", "wav_missing",
                "wav_garbage", "hand_json_syntax", "hand_json_shape", "hand_json_missing"]
 
@@ -341,7 +415,11 @@ def _beat2_poses(frames: int) -> np.ndarray:
 
 
 def write_beat2(root, name: str, frames: int = 45, rate=30, poses=None, wav_seconds=None,
-                wav=True, compressed=False):
+                wav=True, compressed=False, subtype=None, wav_rate=SR, channels=1):
+    """A BEAT2 take under `root`. The WAV: 16-bit PCM through `audio.write_wav` (subtype None),
+    else written by soundfile with that subtype ('FLOAT': IEEE float32, format 3, as BEAT2's
+    wave16k/ files are) at `wav_rate` with `channels` channels. Returns (npz, samples written:
+    float32 [n] or [n, channels])."""
     (root / "smplxflame_30").mkdir(parents=True, exist_ok=True)
     (root / "wave16k").mkdir(parents=True, exist_ok=True)
     poses = _beat2_poses(frames) if poses is None else poses
@@ -352,9 +430,17 @@ def write_beat2(root, name: str, frames: int = 45, rate=30, poses=None, wav_seco
          gender="neutral", mocap_frame_rate=np.array(rate))
     x = None
     if wav:
-        n = int(round((frames / FPS if wav_seconds is None else wav_seconds) * SR))
-        x = 0.2 * np.random.default_rng(len(name)).standard_normal(n).clip(-4, 4) / 4
-        audio.write_wav(root / "wave16k" / f"{name}.wav", x, SR)
+        n = int(round((frames / FPS if wav_seconds is None else wav_seconds) * wav_rate))
+        shape = (n,) if channels == 1 else (n, channels)
+        x = 0.2 * np.random.default_rng(len(name)).standard_normal(shape).clip(-4, 4) / 4
+        path = root / "wave16k" / f"{name}.wav"
+        if subtype is None:
+            audio.write_wav(path, x, wav_rate)
+        else:
+            import soundfile
+
+            x = x.astype(np.float32)
+            soundfile.write(str(path), x, wav_rate, subtype=subtype)
     return root / "smplxflame_30" / f"{name}.npz", x
 
 
@@ -380,9 +466,70 @@ def test_beat2_load_and_columns(tmp_path):
     assert clips[1].frames == 45 and clips[1].source.endswith("2_scott_0_1_1.npz")
 
 
+def _fmt_tag(path) -> int:
+    """The WAV header's format tag (1 integer PCM, 3 IEEE float)."""
+    b = path.read_bytes()
+    assert b[:4] == b"RIFF" and b[8:16] == b"WAVEfmt "
+    return int.from_bytes(b[20:22], "little")
+
+
+def test_beat2_float_wav_as_beat2_writes_it(tmp_path):
+    """BEAT2's wave16k/*.wav are 32-bit IEEE float (format 3), which the standard library's
+    `wave` refuses ("unknown format: 3"). The loader reads them through soundfile; at 16 kHz
+    the samples are the file's float32 values exactly (rtol = atol = 0)."""
+    root = tmp_path / "beat2"
+    npz, x = write_beat2(root, "2_scott_0_1_1", frames=60, subtype="FLOAT")
+    wav = root / "wave16k" / "2_scott_0_1_1.wav"
+    assert _fmt_tag(wav) == 3
+    with pytest.raises(wave.Error, match="unknown format: 3"):
+        wave.open(str(wav), "rb")  # the old decoder's failure, which this test guards
+    (c,) = beat2.load_dir(root)
+    assert c.audio.dtype == np.float32 and len(c.audio) == 60 * SR // FPS == len(x)
+    np.testing.assert_array_equal(c.audio, x)
+
+
+def test_beat2_float_wav_other_rate_and_stereo_resampled_as_rust(tmp_path):
+    """A 48 kHz stereo float WAV: channels averaged in float32, then torchaudio's polyphase
+    resampler with its defaults (the one the Rust side reproduces), called here directly;
+    exact (rtol = atol = 0: the same float32 operations)."""
+    import torchaudio.functional as taF
+
+    root = tmp_path / "beat2"
+    _, x = write_beat2(root, "2_scott_0_1_1", frames=60, subtype="FLOAT", wav_rate=48000,
+                       channels=2)
+    (c,) = beat2.load_dir(root)
+    mono = ((x[:, 0] + x[:, 1]) / np.float32(2)).astype(np.float32)
+    want = taF.resample(torch.from_numpy(mono), 48000, 16000).numpy()
+    assert len(want) == 60 * SR // FPS
+    np.testing.assert_array_equal(c.audio, want)
+
+
+@pytest.mark.parametrize("subtype,scale", [("PCM_16", 32768.0), ("PCM_24", 8388608.0),
+                                           ("PCM_32", 2147483648.0)])
+def test_beat2_integer_pcm_wav_exact(tmp_path, subtype, scale):
+    """Integer PCM gives exactly the floats it gave before soundfile: int / 2^(bits-1) (int16 /
+    32768), rounded once to float32 (rtol = atol = 0), the same as `audio.read_wav`."""
+    import soundfile
+
+    root = tmp_path / "beat2"
+    write_beat2(root, "2_scott_0_1_1", frames=60, wav=False)
+    wav = root / "wave16k" / "2_scott_0_1_1.wav"
+    rng = np.random.default_rng(3)
+    bits = int(subtype[4:])
+    ints = rng.integers(-(1 << (bits - 1)), 1 << (bits - 1), 32000, dtype=np.int64)
+    ints[:2] = [-(1 << (bits - 1)), (1 << (bits - 1)) - 1]  # both extremes
+    stored = ints << (32 - bits)  # soundfile takes int32 left-aligned
+    soundfile.write(str(wav), stored.astype(np.int32), SR, subtype=subtype)
+    assert _fmt_tag(wav) == 1
+    (c,) = beat2.load_dir(root)
+    want = (ints.astype(np.float64) / scale).astype(np.float32)
+    np.testing.assert_array_equal(c.audio, want)
+    np.testing.assert_array_equal(c.audio, audio.read_wav(wav)[0])
+
+
 @pytest.mark.parametrize("kind", ["poses_shape", "rate_60", "wav_missing", "corrupt_npz",
                                   "truncated_npz", "deflate_damaged", "no_poses", "nan",
-                                  "wav_length", "rate_array"])
+                                  "wav_length", "rate_array", "wav_nan", "wav_garbage"])
 def test_beat2_errors(tmp_path, kind):
     root = tmp_path / "beat2"
     name = "2_scott_0_1_1"
@@ -418,6 +565,18 @@ def test_beat2_errors(tmp_path, kind):
     elif kind == "wav_length":
         write_beat2(root, name, wav_seconds=45 / FPS + 0.6)
         expect = wav
+    elif kind == "wav_nan":  # a float WAV can hold NaN; it must not reach the encoder
+        import soundfile
+
+        write_beat2(root, name, wav=False)
+        x = np.zeros(24000, np.float32)
+        x[1234] = np.nan
+        soundfile.write(str(wav), x, SR, subtype="FLOAT")
+        expect = wav
+    elif kind == "wav_garbage":
+        write_beat2(root, name, wav=False)
+        wav.write_bytes(b"RIFF" + np.random.default_rng(1).bytes(400))
+        expect = wav
     with pytest.raises(DataError) as ei:
         beat2.load_dir(root)
     assert str(expect) in str(ei.value), str(ei.value)
@@ -425,6 +584,8 @@ def test_beat2_errors(tmp_path, kind):
         assert "60" in str(ei.value)
     if kind == "nan":
         assert "frame 3, column 39" in str(ei.value)
+    if kind == "wav_nan":
+        assert "index 1234" in str(ei.value)
 
 
 def test_beat2_missing_folder(tmp_path):
@@ -489,6 +650,121 @@ def test_split_rules():
     assert [(c.speaker, c.name) for c in val] == [("a", "a1")]  # longest; tie -> first by name
     assert sorted(c.name for c in train) == ["a2", "a3", "b1", "c1", "c2"]
     assert [c.name for c in win.split(clips, min_val_seconds=3.5)[1]] == ["a1", "c2"]
+
+
+def test_normalisation_stats_include_mirrored_copies():
+    """With --mirror the denoiser trains on clips + mirrored clips, so its statistics are those
+    of both (float64 reference, rtol 1e-6 as above); on a left-leaning toy clip they differ
+    from the unmirrored ones, left and right statistics mirror each other and the spine's y/z
+    means vanish. Without --mirror: the clips' statistics, exactly."""
+    a, b = _clip(50, name="a"), _clip(70, name="b")
+    for c in (a, b):
+        c.motion[:, 33:36] += 0.8  # left wrist (joint 20) raised; right wrist (36:39) not
+        c.motion[:, 0:3] += 0.3  # spine1 leaning: y and z flip under the mirror
+    on = dn.TrainConfig(mirror=True)
+    mean, std = dn.normalisation_stats([a, b], on)
+    both = np.concatenate([a.motion, b.motion, mirror(a.motion), mirror(b.motion)]
+                          ).astype(np.float64)
+    np.testing.assert_allclose(mean, both.mean(0), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(std, np.maximum(both.std(0), 0.01), rtol=1e-6)
+    plain_mean, plain_std = win.stats([a, b])
+    # the raised wrist: mean about 0.8 unmirrored, about 0.4 with its mirror; std widened
+    assert plain_mean[33] > 0.6 and abs(mean[33] - plain_mean[33]) > 0.3
+    assert np.abs(std - plain_std).max() > 0.1
+    flip = np.array([1, -1, -1], np.float32)
+    np.testing.assert_allclose(mean[33:36], mean[36:39] * flip, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(std[33:36], std[36:39], rtol=1e-6)
+    assert np.abs(mean[1:3]).max() < 1e-6 and mean[0] > 0.2
+    off = dn.normalisation_stats([a, b], dn.TrainConfig(mirror=False))
+    np.testing.assert_array_equal(off[0], plain_mean)
+    np.testing.assert_array_equal(off[1], plain_std)
+
+
+def _split_csv(path, text: str):
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_read_split_csv(tmp_path):
+    """BEAT2's format: header `id,type`, types train / val / test / additional; a BOM, spaces,
+    blank lines and a repeated row are tolerated."""
+    p = _split_csv(tmp_path / "train_test_split.csv",
+                   "\ufeffid,type\n2_scott_0_1_1,train\n 2_scott_0_2_2 , val\n\n"
+                   "2_scott_0_3_3,test\n2_scott_1_1_1,additional\n2_scott_0_1_1,train\n")
+    assert win.read_split_csv(p) == {"2_scott_0_1_1": "train", "2_scott_0_2_2": "val",
+                                     "2_scott_0_3_3": "test", "2_scott_1_1_1": "additional"}
+
+
+@pytest.mark.parametrize("text,match", [
+    ("name,split\n2_scott_0_1_1,train\n", "id,type"),
+    ("id,type\n2_scott_0_1_1,training\n", "training"),
+    ("id,type\n2_scott_0_1_1,train\n2_scott_0_1_1,test\n", "train and as test"),
+    ("id,type\n,train\n", "empty id"),
+    (b"id,type\n\xff\xfe,train\n", "not a CSV"),
+])
+def test_read_split_csv_errors(tmp_path, text, match):
+    p = tmp_path / "split.csv"
+    (p.write_bytes if isinstance(text, bytes) else p.write_text)(text)
+    with pytest.raises(DataError, match=match) as ei:
+        win.read_split_csv(p)
+    assert str(p) in str(ei.value)
+    with pytest.raises(DataError, match="cannot read"):
+        win.read_split_csv(tmp_path / "absent.csv")
+
+
+def test_split_csv_partitions_by_type():
+    clips = [_clip(300, "scott", "2_scott_0_3_3"), _clip(300, "scott", "2_scott_0_1_1"),
+             _clip(90, "scott", "2_scott_0_2_2"), _clip(120, "kieks", "10_kieks_0_1_1"),
+             _clip(60, "scott", "2_scott_1_1_1")]
+    rows = {"2_scott_0_1_1": "train", "2_scott_0_2_2": "val", "2_scott_0_3_3": "test",
+            "2_scott_1_1_1": "additional", "10_kieks_0_1_1": "train",
+            "10_kieks_0_9_9": "train"}  # listed, not loaded: fine
+    parts = win.split_csv(clips, rows)
+    names = {k: [c.name for c in v] for k, v in parts.items()}
+    assert names == {"train": ["10_kieks_0_1_1", "2_scott_0_1_1"], "val": ["2_scott_0_2_2"],
+                     "test": ["2_scott_0_3_3"], "additional": ["2_scott_1_1_1"]}
+    # the documented split would have held out the longest scott clip instead
+    assert [c.name for c in win.split(clips)[1]] == ["2_scott_0_1_1"]
+    del rows["2_scott_0_2_2"]
+    with pytest.raises(DataError, match="does not list 1 loaded clip.*scott/2_scott_0_2_2"):
+        win.split_csv(clips, rows, "x.csv")
+
+
+def test_cli_train_with_beat2_split_csv(tmp_path, capsys):
+    """`train --split beat2-csv` reads <beat2>/train_test_split.csv: its train takes train
+    (the model's provenance names them and its validation take), test and additional takes
+    are left out; a loaded take the file does not list is an error naming the file;
+    --split-csv PATH points elsewhere."""
+    from s2m_export import export
+
+    root = tmp_path / "beat2"
+    for name in ("2_scott_0_1_1", "2_scott_0_2_2", "2_scott_0_3_3", "4_lawrence_0_1_1",
+                 "4_lawrence_1_1_1"):
+        write_beat2(root, name, frames=45)
+    csv_path = _split_csv(root / "train_test_split.csv",
+                          "id,type\n2_scott_0_1_1,train\n2_scott_0_2_2,val\n"
+                          "2_scott_0_3_3,test\n4_lawrence_0_1_1,train\n"
+                          "4_lawrence_1_1_1,additional\n")
+    base = ["train", "--beat2", str(root), "--preset", "toy", "--encoder", "random",
+            "--steps", "1", "--threads", "1"]
+    rc = cli.main(base + ["--split", "beat2-csv", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "train: ['lawrence/4_lawrence_0_1_1', 'scott/2_scott_0_1_1']" in err
+    assert "validation: ['scott/2_scott_0_2_2']" in err
+    data = export.load(tmp_path / "run" / "model.safetensors").cfg.provenance.data
+    assert data.startswith("2 training clips") and "validation: scott/2_scott_0_2_2" in data
+    assert "split: BEAT2 train_test_split.csv" in data
+    # the same data under the default split: all five clips are under 5 s, all train
+    other = _split_csv(tmp_path / "other.csv", csv_path.read_text().replace(
+        "2_scott_0_3_3,test\n", ""))
+    rc = cli.main(base + ["--split-csv", str(other), "--out", str(tmp_path / "bad")])
+    err = capsys.readouterr().err
+    assert rc == 1 and f"error: {other}: does not list 1 loaded clip" in err
+    assert not (tmp_path / "bad").exists()
+    rc = cli.main(base + ["--split", "longest", "--split-csv", str(other), "--out",
+                          str(tmp_path / "bad")])
+    assert rc == 1 and "--split-csv needs --split beat2-csv" in capsys.readouterr().err
 
 
 def _partner(name: str) -> str:

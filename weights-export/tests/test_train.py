@@ -483,8 +483,11 @@ def test_prepare_buckets_normalise_and_mirror():
     gm, gs = torch.full((80,), 10.0), torch.full((80,), 3.0)
     tc = dn.TrainConfig(lengths="16,32,64", stride=8, mirror=True)
     p = dn.prepare(clips, enc, gm, gs, tc, log=lambda *_: None)
-    mean, std = win.stats(clips)
+    # --mirror: the statistics of what the denoiser trains on, the clips and their mirrors
+    mean, std = win.motion_stats([c.motion for c in clips] + [dn.mirror(c.motion) for c in clips])
     np.testing.assert_array_equal(p.motion_mean, mean)
+    np.testing.assert_array_equal(p.motion_std, std)
+    assert not np.array_equal(mean, win.stats(clips)[0])
     assert sorted(p.buckets) == [16, 32]  # no clip holds 64 frames: that bucket is left out
     n16 = len(win.windows(clips, 16, 8))  # 4 + 1
     xs, es, _ = p.buckets[16]

@@ -1,5 +1,6 @@
 """BEAT2 loader: `<root>/smplxflame_30/<name>.npz` (`poses` [T, 165] in SMPL-X joint order,
-`mocap_frame_rate` 30) + `<root>/wave16k/<name>.wav` -> `Clip`.
+`mocap_frame_rate` 30) + `<root>/wave16k/<name>.wav` (32-bit float WAV in BEAT2;
+read with soundfile, see `clip.read_audio`) -> `Clip`.
 
 The 129 values are SMPL-X joints 3, 6, 9, 12-21 and 25-54 (SPEC §6): columns 3j..3j+2 of
 `poses`. The speaker is the second `_`-separated field of the name (`2_scott_0_1_1` ->
@@ -12,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import audio as audio_io
-from .clip import FPS, Clip, DataError, check_motion, fit_audio, to_16k
+from .clip import FPS, Clip, DataError, check_motion, load_audio_16k
 
 JOINTS = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21] + list(range(25, 55))
 COLUMNS = np.array([3 * j + c for j in JOINTS for c in range(3)])
@@ -59,14 +59,10 @@ def find_clips(root: str | Path) -> list[tuple[str, Path, Path]]:
 
 
 def load_clip(npz: str | Path, wav: str | Path, speaker: str) -> Clip:
+    """One take: motion from the npz, speech from the wav (BEAT2's are 16 kHz IEEE float32;
+    integer PCM and other rates load too) trimmed or padded to the motion's length."""
     motion = motion_from_npz(npz)
-    try:
-        samples, rate = audio_io.read_wav(wav)
-    except (OSError, ValueError, EOFError, RuntimeError) as exc:
-        # RuntimeError: the standard `wave` module's answer to a corrupt chunk size.
-        raise DataError(f"{wav}: {str(exc) or f'damaged WAV ({type(exc).__name__})'}") from exc
-    a16 = to_16k(samples, rate, str(wav))
-    return Clip(speaker=speaker, name=Path(npz).stem, audio=fit_audio(a16, motion.shape[0], str(wav)),
+    return Clip(speaker=speaker, name=Path(npz).stem, audio=load_audio_16k(wav, motion.shape[0]),
                 motion=motion, source=str(npz))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -87,6 +88,34 @@ def to_16k(samples: np.ndarray, rate: int, path: str) -> np.ndarray:
                         f"{resample_kernel_size(rate)} coefficients (limit {MAX_RESAMPLE_KERNEL}); "
                         "convert the file to 16 kHz first")
     return audio_io.resample_to_16k(samples, rate)
+
+
+def read_audio(path: str | Path) -> tuple[np.ndarray, int]:
+    """Decode a loader's speech file to mono float32 and its rate (`audio.read_any`: integer
+    PCM WAV through the standard library, exactly as before - int16 / 32768; float WAV
+    (BEAT2's `wave16k/` is IEEE float32), FLAC and OGG through soundfile). Every failure is a
+    DataError naming the file, as is a non-finite sample (a float WAV can hold NaN or inf)."""
+    path = str(path)
+    try:
+        samples, rate = audio_io.read_any(path)
+    except ImportError as exc:  # soundfile is a training extra; PCM WAV does not need it
+        raise DataError(f"{path}: not integer PCM, and decoding it needs soundfile "
+                        f"(pip install 's2m-export[train]'): {exc}") from exc
+    except (OSError, ValueError, EOFError, RuntimeError) as exc:
+        # RuntimeError: the standard `wave` module's answer to a corrupt chunk size.
+        msg = str(exc) or f"damaged audio file ({type(exc).__name__})"
+        raise DataError(msg if msg.startswith(path) else f"{path}: {msg}") from exc
+    if not np.isfinite(samples).all():
+        raise DataError(f"{path}: non-finite audio sample at index "
+                        f"{int(np.argmax(~np.isfinite(samples)))}")
+    return samples, rate
+
+
+def load_audio_16k(path: str | Path, frames: int) -> np.ndarray:
+    """A clip's speech: `read_audio`, resampled to 16 kHz (`to_16k`, torchaudio's resampler as
+    the Rust side) and trimmed or padded to `frames` motion frames (`fit_audio`)."""
+    samples, rate = read_audio(path)
+    return fit_audio(to_16k(samples, rate, str(path)), frames, str(path))
 
 
 def fit_audio(audio: np.ndarray, frames: int, path: str, tolerance_s: float = 0.5) -> np.ndarray:

@@ -18,9 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import audio as audio_io
 from . import safe_pickle
-from .clip import Clip, DataError, check_motion, fit_audio, to_16k
+from .clip import Clip, DataError, check_motion, load_audio_16k
 
 BODY_JOINTS = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21]
 BODY_COLUMNS = np.array([3 * (j - 1) + c for j in BODY_JOINTS for c in range(3)])
@@ -67,9 +66,22 @@ def read_pkl(path: str | Path) -> dict:
         # AssertionError from torch's loader on a damaged embedded storage); the restricted
         # unpickler has run nothing but allow-listed constructors.
         raise DataError(f"{path}: not a TalkSHOW pickle ({type(exc).__name__}: {exc})") from exc
+    if isinstance(d, (list, tuple)) and d and isinstance(d[0], dict):
+        # Some TalkSHOW files wrap the dict in a list; TalkSHOW's own loader
+        # (data_utils/mesh_dataset.py) takes element 0, and so does this one (any further
+        # elements are ignored, as there).
+        d = d[0]
     if not isinstance(d, dict):
-        raise DataError(f"{path}: expected a dict of SMPL-X parameters, got {type(d).__name__}")
+        raise DataError(f"{path}: expected a dict of SMPL-X parameters (or a list whose first "
+                        f"element is one), got {_describe(d)}")
     return d
+
+
+def _describe(x) -> str:
+    if isinstance(x, (list, tuple)):
+        inner = f" of {type(x[0]).__name__}" if x else ""
+        return f"a {type(x).__name__} of length {len(x)}{inner}"
+    return type(x).__name__
 
 
 def motion_from_pkl(d: dict, left_pca: np.ndarray, right_pca: np.ndarray, path: str) -> np.ndarray:
@@ -82,27 +94,22 @@ def motion_from_pkl(d: dict, left_pca: np.ndarray, right_pca: np.ndarray, path: 
     for key, h in (("left_hand_pose", lh), ("right_hand_pose", rh)):
         if h.ndim != 2 or h.shape[0] != t or h.shape[1] > 45 or h.shape[1] < 1:
             raise DataError(f"{path}: `{key}` has shape {list(h.shape)}, expected [{t}, 12]")
-    k = lh.shape[1]
-    left = lh @ left_pca[:k]
-    right = rh[:, : rh.shape[1]] @ right_pca[: rh.shape[1]]
+    # k PCA coefficients per side (TalkSHOW: 12) -> 45 axis-angle values: pca_k @ basis[:k]
+    left = lh @ left_pca[: lh.shape[1]]
+    right = rh @ right_pca[: rh.shape[1]]
     motion = np.concatenate([body[:, BODY_COLUMNS], left, right], axis=1)
     return check_motion(motion, path)
 
 
 def load_clip(pkl: str | Path, wav: str | Path, hands: tuple[np.ndarray, np.ndarray],
               speaker: str | None = None) -> Clip:
-    """One clip: motion from the pkl, audio from the wav (averaged to mono, resampled to
-    16 kHz with torchaudio's resampler) trimmed or padded to the motion's length."""
+    """One clip: motion from the pkl, audio from the wav (any format `clip.read_audio` reads,
+    averaged to mono, resampled to 16 kHz with torchaudio's resampler) trimmed or padded to the
+    motion's length."""
     pkl, wav = Path(pkl), Path(wav)
     d = read_pkl(pkl)
     motion = motion_from_pkl(d, hands[0], hands[1], str(pkl))
-    try:
-        samples, rate = audio_io.read_wav(wav)
-    except (OSError, ValueError, EOFError, RuntimeError) as exc:
-        # RuntimeError: the standard `wave` module's answer to a corrupt chunk size.
-        raise DataError(f"{wav}: {str(exc) or f'damaged WAV ({type(exc).__name__})'}") from exc
-    a16 = to_16k(samples, rate, str(wav))
-    a16 = fit_audio(a16, motion.shape[0], str(wav))
+    a16 = load_audio_16k(wav, motion.shape[0])
     return Clip(speaker=speaker or pkl.parent.parent.name, name=pkl.stem, audio=a16,
                 motion=motion, source=str(pkl))
 

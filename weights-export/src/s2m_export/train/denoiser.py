@@ -4,7 +4,8 @@ One loop, top to bottom (nanoGPT-style): config dataclass -> data (clips, split,
 frozen-encoder embeddings, normalisation) -> model -> AdamW + EMA -> steps -> checkpoints ->
 export. The diffusion maths (`diffusion.q_sample`, the loss terms) stays out of the model.
 
-- x0 = (motion - mean) / std with the training split's statistics (stored in the export).
+- x0 = (motion - mean) / std with the training split's statistics, mirrored copies included
+  under `--mirror` (`normalisation_stats`; stored in the export).
 - t ~ U[0, T); x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps; the model predicts x0.
 - loss = mean((x0_hat - x0)^2) + lambda_vel * mean((dx0_hat - dx0)^2), dx[n] = x[n+1] - x[n].
 - condition dropout: the prosody vector is zeroed per sample with `cfg.diffusion.cond_drop_prob`
@@ -256,9 +257,21 @@ def synthetic_spans(spans: list[np.ndarray], speakers: list[str], k: int,
     return out
 
 
+def normalisation_stats(train: list[Clip], tc: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The motion mean and std (`win.motion_stats`) over the poses the denoiser trains on:
+    every frame of the training clips and, with `--mirror`, every frame of their mirrored
+    copies (so left and right statistics mirror each other and the spine's y/z means are 0,
+    as in the training data). Each frame counts once, however many windows hold it; `--speed`
+    copies (the same poses, retimed) add nothing."""
+    motions = [c.motion for c in train]
+    if tc.mirror:
+        motions += [mirror(m) for m in motions]
+    return win.motion_stats(motions)
+
+
 def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
             tc: TrainConfig, log=print) -> Prepared:
-    mean, std = win.stats(train)
+    mean, std = normalisation_stats(train, tc)
     lengths = [int(x) for x in tc.lengths.split(",")]
     factors = speed_factors(tc.speed)
     gains = gains_db(tc.gain)

@@ -45,6 +45,42 @@ def load_sources(talkshow_dirs: list[str], beat2_dirs: list[str]) -> list[Clip]:
     return clips
 
 
+def split_clips(a, clips: list[Clip]) -> tuple[list[Clip], list[Clip], str]:
+    """(train, validation, a description for the provenance) by `--split`: `longest` (the
+    documented split, `win.split`) or `beat2-csv` (BEAT2's train_test_split.csv: its `train`
+    takes train, its `val` takes validate; `test` and `additional` takes are not used). The
+    csv is `--split-csv PATH` (which implies beat2-csv), else `train_test_split.csv` in every
+    `--beat2` root."""
+    how = getattr(a, "split", None) or ("beat2-csv" if getattr(a, "split_csv", None)
+                                        else "longest")
+    if how == "longest":
+        if getattr(a, "split_csv", None):
+            raise ValueError("--split-csv needs --split beat2-csv (or no --split)")
+        train, val = win.split(clips)
+        return train, val, "split: longest clip per speaker held out"
+    if how != "beat2-csv":
+        raise ValueError(f"unknown --split {how!r} ({', '.join(win.SPLIT_CHOICES)})")
+    paths = [Path(a.split_csv)] if a.split_csv else \
+        [Path(d) / "train_test_split.csv" for d in a.beat2]
+    if not paths:
+        raise ValueError("--split beat2-csv needs --split-csv PATH or a --beat2 DIR holding "
+                         "train_test_split.csv")
+    rows: dict[str, str] = {}
+    for p in paths:
+        for take, kind in win.read_split_csv(p).items():
+            if rows.get(take, kind) != kind:
+                raise ValueError(f"{p}: {take} is {kind} here but {rows[take]} in an earlier "
+                                 "split file")
+            rows[take] = kind
+    where = " + ".join(map(str, paths))
+    parts = win.split_csv(clips, rows, where)
+    log(f"split {where}: " + ", ".join(f"{len(v)} {k}" for k, v in parts.items())
+        + f" of the loaded clips ({len(rows)} rows; test and additional takes are not used)")
+    if not parts["train"]:
+        raise ValueError(f"{where}: no loaded clip is a `train` take")
+    return parts["train"], parts["val"], f"split: BEAT2 {', '.join(p.name for p in paths)}"
+
+
 def git_commit() -> str:
     try:
         r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -61,7 +97,7 @@ def encoder_config(name: str) -> EcapaConfig:
 def cmd_pretrain_encoder(a) -> int:
     torch.set_num_threads(a.threads or torch.get_num_threads())
     clips = load_sources(a.talkshow, a.beat2)
-    train, _val = win.split(clips)
+    train, _val, _ = split_clips(a, clips)
     cfg = encoder_config(a.model_preset)
     t0 = time.time()
     log(f"prosody corpus: {a.espeak} espeak utterances + {len(train)} real training clips")
@@ -112,7 +148,9 @@ def _init_weights(path: str, prepared: dn.Prepared) -> dict:
         theirs = getattr(m, name).numpy()
         if theirs.shape != mine.shape or not np.array_equal(theirs, mine.astype(theirs.dtype)):
             raise ValueError(f"--init {path}: its {name} differs from this run's training split "
-                             "(a model trained on other data cannot be continued here)")
+                             "(a model trained on other data cannot be continued here; nor can "
+                             "one trained with --mirror before its statistics included the "
+                             "mirrored copies)")
     return m.denoiser.state_dict()
 
 
@@ -125,7 +163,7 @@ def cmd_train(a) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     clips = load_sources(a.talkshow, a.beat2)
-    train, val = win.split(clips)
+    train, val, split_note = split_clips(a, clips)
     train = dn.training_clips(train, tc, log=log)
     log(f"train: {[c.speaker + '/' + c.name for c in train]}")
     log(f"validation: {[c.speaker + '/' + c.name for c in val]}")
@@ -146,7 +184,8 @@ def cmd_train(a) -> int:
     cfg.provenance.data = (a.data_description or
                            f"{len(train)} training clips ({sum(c.seconds for c in train):.0f} s): "
                            + ", ".join(sorted({c.speaker for c in train}))
-                           + f"; validation: {', '.join(c.speaker + '/' + c.name for c in val)}")
+                           + f"; validation: {', '.join(c.speaker + '/' + c.name for c in val)}"
+                           + f"; {split_note}")
     cfg.provenance.licence = a.licence or (TALKSHOW_LICENCE if a.talkshow else "see data")
     cfg.provenance.date = datetime.date.today().isoformat()
     cfg.provenance.command = "python -m s2m_export " + " ".join(sys.argv[1:]) \
@@ -166,7 +205,7 @@ def cmd_train(a) -> int:
     os.replace(tmp, path)
     (out / "train_report.json").write_text(json.dumps({
         "train_config": dataclasses.asdict(tc), "steps": result["step"], "world": result["world"],
-        "encoder": enc_report, "windows": prepared.n_windows,
+        "encoder": enc_report, "windows": prepared.n_windows, "split": split_note,
         "final_loss": result["history"][-1] if result["history"] else None}, indent=2))
     print(f"wrote {path} after {result['step']} steps")
     return 0
@@ -179,6 +218,14 @@ def add_parsers(sub) -> None:
                             "with hand_component.json")
         p.add_argument("--beat2", action="append", default=[], metavar="DIR",
                        help="BEAT2 root (smplxflame_30/ + wave16k/)")
+        p.add_argument("--split", default=None, choices=win.SPLIT_CHOICES,
+                       help="train/validation split: longest (default: each speaker's longest "
+                            "clip of >= 5 s validates) or beat2-csv (BEAT2's "
+                            "train_test_split.csv: train takes train, val takes validate, test "
+                            "and additional takes are not used; every loaded clip must be listed)")
+        p.add_argument("--split-csv", default=None, metavar="PATH",
+                       help="the split file for --split beat2-csv (implies it; default: "
+                            "train_test_split.csv in each --beat2 root)")
         p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
 
     e = sub.add_parser("pretrain-encoder", help="pretrain the prosody encoder")
