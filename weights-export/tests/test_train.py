@@ -134,8 +134,9 @@ def test_toy_train_outputs(toy_run, beat2_dir):
 
 def test_toy_init_starts_from_a_model_files_denoiser(toy_run, beat2_dir, tmp_path):
     """`--init MODEL`: the run starts from MODEL's (EMA) denoiser weights - with --steps 0 the
-    export is that denoiser bit for bit (max abs 0); a model whose motion normalisation differs
-    from this run's training split is refused by name."""
+    export is that denoiser bit for bit (max abs 0), and the run keeps MODEL's motion
+    normalisation, also when MODEL's differs from this run's data (the weights were trained in
+    it)."""
     out = tmp_path / "cont"
     src = toy_run / "model.safetensors"
     _run(_train_cmd(beat2_dir, out, "--init", str(src), "--steps", "0"), cwd=SRC.parent)
@@ -147,9 +148,13 @@ def test_toy_init_starts_from_a_model_files_denoiser(toy_run, beat2_dir, tmp_pat
     assert not torch.equal(moved["output_process.poseFinal.weight"],
                            ref.denoiser.state_dict()["output_process.poseFinal.weight"])
     other = SRC.parents[1] / "tests" / "fixtures" / "model_tiny.safetensors"
-    r = subprocess.run(_train_cmd(beat2_dir, tmp_path / "x", "--init", str(other)), cwd=SRC.parent,
-                       env=_env(), capture_output=True, text=True, timeout=TIMEOUT, check=False)
-    assert r.returncode != 0 and "motion_mean differs" in r.stderr, r.stderr[-2000:]
+    r = _run(_train_cmd(beat2_dir, tmp_path / "x", "--init", str(other), "--steps", "0"),
+             cwd=SRC.parent)
+    got, theirs = export.load(tmp_path / "x" / "model.safetensors"), export.load(other)
+    own = export.load(src)
+    assert not torch.equal(theirs.motion_mean, own.motion_mean)  # other data's statistics
+    for name in ("motion_mean", "motion_std"):
+        assert torch.equal(getattr(got, name), getattr(theirs, name)), name
 
 
 def test_toy_resume(toy_run, beat2_dir, tmp_path):

@@ -270,8 +270,11 @@ def normalisation_stats(train: list[Clip], tc: TrainConfig) -> tuple[np.ndarray,
 
 
 def prepare(train: list[Clip], encoder: nn.Module, g_mean: torch.Tensor, g_std: torch.Tensor,
-            tc: TrainConfig, log=print) -> Prepared:
-    mean, std = normalisation_stats(train, tc)
+            tc: TrainConfig, log=print,
+            stats: tuple[np.ndarray, np.ndarray] | None = None) -> Prepared:
+    """The training windows, normalised by `stats` (mean, std) when given (`train --init`:
+    the init model's), else by `normalisation_stats` of `train`."""
+    mean, std = stats if stats is not None else normalisation_stats(train, tc)
     lengths = [int(x) for x in tc.lengths.split(",")]
     factors = speed_factors(tc.speed)
     gains = gains_db(tc.gain)

@@ -138,20 +138,23 @@ def _encoder(a, cfg_name: str, seed: int):
     return enc, gm, gs, report, enc.cfg
 
 
-def _init_weights(path: str, prepared: dn.Prepared) -> dict:
-    """The denoiser weights of model file `path` (`train --init`), after checking that it
-    normalises motion exactly as this run does (the same training split)."""
+def _init_model(path: str, train, tc, log) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+    """The denoiser weights and the motion normalisation of model file `path` (`train
+    --init`). The fine-tune keeps that normalisation: the weights were trained in it, whatever
+    data this run adds (and a model made before the statistics included the mirrored copies
+    continues in its own). How far this run's own statistics are from it is logged."""
     from ..export import load as load_model
 
     m = load_model(path)
-    for name, mine in (("motion_mean", prepared.motion_mean), ("motion_std", prepared.motion_std)):
-        theirs = getattr(m, name).numpy()
-        if theirs.shape != mine.shape or not np.array_equal(theirs, mine.astype(theirs.dtype)):
-            raise ValueError(f"--init {path}: its {name} differs from this run's training split "
-                             "(a model trained on other data cannot be continued here; nor can "
-                             "one trained with --mirror before its statistics included the "
-                             "mirrored copies)")
-    return m.denoiser.state_dict()
+    mean, std = m.motion_mean.numpy().astype(np.float32), m.motion_std.numpy().astype(np.float32)
+    own_mean, own_std = dn.normalisation_stats(train, tc)
+    if mean.shape != own_mean.shape:
+        raise ValueError(f"--init {path}: its motion has {mean.shape[0]} values a frame, this "
+                         f"run's data {own_mean.shape[0]}")
+    log(f"--init {path}: keeping its motion normalisation (this run's own statistics differ by "
+        f"max |mean| {np.abs(own_mean - mean).max():.3g}, max std ratio "
+        f"{np.max(np.maximum(own_std / std, std / own_std)):.3g})")
+    return m.denoiser.state_dict(), (mean, std)
 
 
 def cmd_train(a) -> int:
@@ -172,10 +175,10 @@ def cmd_train(a) -> int:
         p.requires_grad_(False)
     lengths = [int(x) for x in tc.lengths.split(",")]
     max_frames = max(lengths)
-    prepared = dn.prepare(train, enc, gm, gs, tc, log=log)
+    init, stats = _init_model(a.init, train, tc, log) if a.init else (None, None)
+    prepared = dn.prepare(train, enc, gm, gs, tc, log=log, stats=stats)
     log(f"{prepared.n_windows} training windows; config {json.dumps(dataclasses.asdict(tc))}")
     out = Path(a.out)
-    init = _init_weights(a.init, prepared) if a.init else None
     result = dn.train(tc, prepared, enc_cfg.embed_dim, max_frames, out,
                       resume=a.resume, init=init, log=log, mfa_channels=enc_cfg.channels[-1])
     if result["rank"] != 0:
