@@ -20,8 +20,12 @@ pub mod error;
 pub mod export;
 pub mod frame_features;
 pub mod mdm;
+// The model file and its conditioning, then the options; `pipeline` and `windowed` re-export
+// them (model <- options <- windowed <- pipeline: no module imports one above it).
+mod model;
 pub mod noise;
 pub mod ops;
+mod options;
 pub mod pipeline;
 // Test support (assertion helpers that panic by design, seeded random models): compiled only
 // for this crate's unit tests and with the non-default `testing` feature (tests, benches and

@@ -1,30 +1,44 @@
 //! Audio of any length: generation in overlapping windows, pushed chunk by chunk.
 //!
 //! The model generates at most `max_frames` frames (10 s for the demo and paper models) from
-//! one prosody vector. Longer audio is cut into windows of W frames that overlap by O:
+//! one prosody vector. Longer audio is cut into windows of W frames that overlap by O
+//! ([`WindowOptions`]):
 //!
 //! ```text
 //! window 0  [0, W)                      prosody of its own audio, free sampling
 //! window k  [s_k, s_k + W)              s_k = end_{k-1} - O; the last window ends at the
 //!                                       audio's end: s = min(end_{k-1} - O, N - W)
-//! seam      the first O - C shared frames [s_k, end_{k-1} - C) are INPAINTED: while window k
-//!           samples, they are replaced before every denoiser call by the previous window's
-//!           x0 noised to the step's level (MDM's in-betweening, done on x_t), so window k
-//!           continues window k-1; the last C shared frames are free in window k and a linear
-//!           CROSSFADE over them hands over from k-1 to k (the pinned/free boundary inside
-//!           window k, where a weak model can jump, is weighted 1/(C+1) there).
+//! seam      the first shared frames [s_k, end_{k-1} - C) (O - C of them, more for the last
+//!           window) are INPAINTED: while window k samples, they are replaced before every
+//!           denoiser call by the previous window's x0 on those frames noised to the step's
+//!           level (MDM's in-betweening, done on x_t), so window k continues window k-1; the
+//!           last C shared frames [end_{k-1} - C, end_{k-1}) are free in window k and a
+//!           linear CROSSFADE over them hands over from k-1 to k
 //! ```
+//!
+//! What is emitted, in normalised units before denormalising (`x0_k` is window k's sampler
+//! output): a frame before `end_{k-1} - C` is window k-1's own `x0_{k-1}` (window k's output on
+//! its inpainted frames is dropped); crossfade frame `f = end_{k-1} - C + i`, `i` in `0..C`, is
+//! `old + w_i·(new − old)` with `old = x0_{k-1}[f]`, `new = x0_k[f]` and `w_i = (i + 1)/(C + 1)`
+//! (so the inpainted/free boundary inside window k, where a weak model can jump, weighs
+//! `1/(C+1)` there); a frame from `end_{k-1}` on is window k's own `x0_k`.
 //!
 //! Each window is conditioned on the prosody vector of its own audio (a window's worth of
 //! style) and, for a model with frame features, on the features of exactly its own frames'
 //! samples `[sample_of(start), sample_of(end))` (both from one encoder pass,
-//! [`crate::pipeline::Model::condition`]; a model without frame features reads its last
-//! window's audio to the end of the stream, as it always has), and draws its noise from seed
-//! `seed + k·0x9E37_79B9_7F4A_7C15` (window 0 uses
-//! `seed`, so audio that fits one window gives exactly [`crate::pipeline::generate`]'s
-//! single-window result). Memory is bounded by about two windows of 16 kHz audio plus one
-//! window of motion, however long the stream: [`Streamer::push`] takes audio as it arrives and
-//! hands finished motion to a callback; [`Streamer::finish`] flushes the last window.
+//! [`Model::condition`]; a model without frame features reads its last window's audio to the
+//! end of the stream, as it always has), and draws its noise from seed
+//! `seed + k·0x9E37_79B9_7F4A_7C15` ([`WINDOW_SEED_STRIDE`]; window 0 uses `seed`, so audio
+//! that fits one window gives exactly [`crate::pipeline::generate`]'s single-window result);
+//! the inpainted frames' forward noise is sample b's stream of that seed from value
+//! `(K + 1)·N·129` on (after its x_T and step noise). Memory is bounded by about two windows of
+//! 16 kHz audio plus one window of motion, however long the stream: [`Streamer::push`] takes
+//! audio as it arrives and hands finished motion to a callback; [`Streamer::finish`] flushes
+//! the last window.
+//!
+//! This module sits below [`crate::pipeline`] (which calls [`generate_from_source`] for long
+//! audio) and never imports it; [`WindowOptions`], [`Progress`] and [`ProgressObserver`] are
+//! defined with the other options and re-exported here.
 
 use std::ops::ControlFlow;
 use std::sync::Arc;
@@ -34,101 +48,14 @@ use ndarray::{Array1, Array3, Axis, s};
 use crate::audio;
 use crate::diffusion::{Inpaint, Noise, SampleRequest, Sampler, SpacedSchedule, StepObserver};
 use crate::error::{Error, Result};
+use crate::model::{Model, denormalise};
 use crate::noise;
-use crate::pipeline::{GenerateOptions, Model};
+use crate::options::{GenerateOptions, check_options};
 
-/// Default overlap between windows, frames (1 s at 30 fps).
-pub const DEFAULT_OVERLAP: usize = 30;
-/// Default crossfade at each seam, frames (within the overlap).
-pub const DEFAULT_CROSSFADE: usize = 15;
+pub use crate::options::{DEFAULT_CROSSFADE, DEFAULT_OVERLAP, Progress, ProgressObserver, WindowOptions};
+
 /// Seed offset between consecutive windows (the 64-bit golden ratio).
 pub const WINDOW_SEED_STRIDE: u64 = 0x9E37_79B9_7F4A_7C15;
-
-/// How long audio is cut into windows. `Default`: windows of the model's `max_frames`, 30
-/// frames of overlap, an 8-frame crossfade.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct WindowOptions {
-    /// Frames per window (`None`: the model's `motion.max_frames`).
-    pub window: Option<usize>,
-    /// Frames each window shares with the previous one (inpainted).
-    pub overlap: usize,
-    /// Frames of linear crossfade at the end of each shared stretch (< overlap).
-    pub crossfade: usize,
-}
-
-impl Default for WindowOptions {
-    fn default() -> Self {
-        Self {
-            window: None,
-            overlap: DEFAULT_OVERLAP,
-            crossfade: DEFAULT_CROSSFADE,
-        }
-    }
-}
-
-impl WindowOptions {
-    /// (W, O, C) for `model`, checked: 2 ≤ W ≤ max_frames, 1 ≤ O < W, C < O.
-    pub fn resolve(&self, model: &Model) -> Result<(usize, usize, usize)> {
-        let max = model.config.motion.max_frames;
-        let w = self.window.unwrap_or(max);
-        if !(2..=max).contains(&w) {
-            return Err(Error::InvalidArgument(format!(
-                "window = {w} frames must be in 2..={max} (the model's max_frames)"
-            )));
-        }
-        if self.overlap == 0 || self.overlap >= w {
-            return Err(Error::InvalidArgument(format!(
-                "overlap = {} frames must be in 1..{w} (less than the window)",
-                self.overlap
-            )));
-        }
-        if self.crossfade >= self.overlap {
-            return Err(Error::InvalidArgument(format!(
-                "crossfade = {} frames must be less than the overlap ({})",
-                self.crossfade, self.overlap
-            )));
-        }
-        Ok((w, self.overlap, self.crossfade))
-    }
-
-    /// Number of windows for `frames` motion frames: 1 if they fit one window, else
-    /// `1 + ceil((N - W) / (W - O))`.
-    pub fn count(w: usize, o: usize, frames: usize) -> usize {
-        if frames <= w {
-            1
-        } else {
-            1 + (frames - w).div_ceil(w - o)
-        }
-    }
-}
-
-/// Where a generation is: window `window` (0-based) of `windows` (when the length is known),
-/// step `step` of `steps` within it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Progress {
-    pub window: usize,
-    pub windows: Option<usize>,
-    pub step: usize,
-    pub steps: usize,
-}
-
-/// Told after every diffusion step of every window; `ControlFlow::Break(())` cancels the
-/// generation ([`Error::Cancelled`]; nothing more is emitted).
-pub trait ProgressObserver: Send + Sync {
-    fn progress(&self, p: &Progress) -> ControlFlow<()>;
-}
-
-impl<F: Fn(&Progress) -> ControlFlow<()> + Send + Sync> ProgressObserver for F {
-    fn progress(&self, p: &Progress) -> ControlFlow<()> {
-        self(p)
-    }
-}
-
-impl std::fmt::Debug for dyn ProgressObserver + '_ {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("ProgressObserver")
-    }
-}
 
 /// Finished motion: frames `start .. start + data.dim().1` of every sample, denormalised
 /// `[B, n, 129]` axis-angle.
@@ -136,6 +63,15 @@ impl std::fmt::Debug for dyn ProgressObserver + '_ {
 pub struct MotionChunk {
     pub start: usize,
     pub data: Array3<f32>,
+}
+
+/// One sampled window: its frames `[start, end)` and the prosody vector that conditioned them
+/// ([`crate::pipeline::Motion::windows`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SampledWindow {
+    pub start: usize,
+    pub end: usize,
+    pub prosody: Array1<f32>,
 }
 
 /// A window's normalised x0 kept for the next seam.
@@ -168,8 +104,9 @@ pub struct Streamer<'m> {
     window: usize,
     done: bool,
     observer: Option<Arc<dyn ProgressObserver>>,
-    /// The first window's prosody vector (reported in [`crate::pipeline::Motion::prosody`]).
-    first_prosody: Option<Array1<f32>>,
+    /// Every window sampled so far, when recorded ([`generate_from_source`], whose caller holds
+    /// the whole motion anyway); `None` for plain streaming, whose memory stays bounded.
+    sampled: Option<Vec<SampledWindow>>,
     /// The model has frame features: every window reads exactly its frames' samples.
     exact_spans: bool,
 }
@@ -179,7 +116,7 @@ impl<'m> Streamer<'m> {
     /// prosody override, window, observer). Injected noise (`noise_x_t`, `noise_z`) is for
     /// single-window calls ([`crate::pipeline::generate`]) and refused here.
     pub fn new(model: &'m Model, opts: &GenerateOptions) -> Result<Self> {
-        let (schedule, (w, o, c)) = crate::pipeline::check_options(model, opts)?;
+        let (schedule, (w, o, c)) = check_options(model, opts)?;
         if opts.noise_x_t.is_some() || opts.noise_z.is_some() {
             return Err(Error::InvalidArgument(
                 "injected noise is only supported for audio that fits one window".into(),
@@ -202,7 +139,7 @@ impl<'m> Streamer<'m> {
             window: 0,
             done: false,
             observer: opts.observer.clone(),
-            first_prosody: None,
+            sampled: None,
             exact_spans: model.frame_features()?.is_some(),
         })
     }
@@ -260,22 +197,14 @@ impl<'m> Streamer<'m> {
                 self.pushed, self.model.config.motion.fps
             )));
         }
-        match &self.prev {
-            None => {
-                // Fits one window (push runs a first window only when more audio follows).
-                self.run_window(0, n, true, sampler, emit)?;
-            }
-            Some(p) => {
-                let prev_end = p.start + self.w;
-                if prev_end < n {
-                    let start = (prev_end - self.o).min(n - self.w);
-                    self.run_window(start, n, true, sampler, emit)?;
-                } else {
-                    // The last pushed window already reaches the end: flush its crossfade tail.
-                    self.emit_range(self.emitted, n, None, emit)?;
-                }
-            }
-        }
+        // `push` samples a window only when strictly more audio follows it, so the last window
+        // always remains: all of the audio when none was sampled, else the frames after the
+        // previous window's end (n > p.start + W: the subtraction cannot underflow).
+        let start = match &self.prev {
+            None => 0,
+            Some(p) => (p.start + self.w - self.o).min(n - self.w),
+        };
+        self.run_window(start, n, true, sampler, emit)?;
         self.done = true;
         self.audio = Vec::new();
         Ok(())
@@ -307,8 +236,12 @@ impl<'m> Streamer<'m> {
         let cond = model.condition(&self.audio[a.min(z)..z], frames, self.opts.prosody.as_ref())?;
         let frame_batch = cond.frame_batch(b)?;
         let prosody = cond.prosody;
-        if self.first_prosody.is_none() {
-            self.first_prosody = Some(prosody.clone());
+        if let Some(sampled) = &mut self.sampled {
+            sampled.push(SampledWindow {
+                start,
+                end,
+                prosody: prosody.clone(),
+            });
         }
         let rows = prosody
             .broadcast((b, prosody.len()))
@@ -375,7 +308,8 @@ impl<'m> Streamer<'m> {
                 x0.iter().nth(i).copied().unwrap_or(f32::NAN)
             )));
         }
-        // Crossfade the last C frames of the previous window into this one, then emit.
+        // Crossfade the last C shared frames from the previous window into this one (the module
+        // docs' formula), then emit.
         if let Some(p) = &self.prev {
             let prev_end = p.start + self.w;
             let fade_start = prev_end - self.c;
@@ -388,7 +322,7 @@ impl<'m> Streamer<'m> {
         }
         let keep_until = if last { end } else { end - self.c };
         let cur = Prev { start, x0 };
-        self.emit_range(self.emitted, keep_until, Some(&cur), emit)?;
+        self.emit_range(self.emitted, keep_until, &cur, emit)?;
         self.prev = Some(cur);
         self.window += 1;
         // Audio before the earliest frame a later window can start at is no longer needed.
@@ -404,16 +338,15 @@ impl<'m> Streamer<'m> {
     }
 
     /// Emit frames [from, to): from `cur` (the window just sampled) where it covers them, the
-    /// frames before its start from the previous window; with no `cur`, all from the previous
-    /// window (the final flush).
+    /// frames before its start from the previous window.
     fn emit_range(
         &mut self,
         mut from: usize,
         to: usize,
-        cur: Option<&Prev>,
+        cur: &Prev,
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
-        let cur_start = cur.map_or(usize::MAX, |c| c.start);
+        let cur_start = cur.start;
         if from < to.min(cur_start) {
             let p = self
                 .prev
@@ -424,10 +357,8 @@ impl<'m> Streamer<'m> {
             self.emit_normalised(from, part, emit)?;
             from = mid;
         }
-        if let Some(c) = cur
-            && from < to
-        {
-            let part = c.x0.slice(s![.., from - c.start..to - c.start, ..]).to_owned();
+        if from < to {
+            let part = cur.x0.slice(s![.., from - cur.start..to - cur.start, ..]).to_owned();
             self.emit_normalised(from, part, emit)?;
         }
         Ok(())
@@ -440,7 +371,7 @@ impl<'m> Streamer<'m> {
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
         let n = x0.dim().1;
-        let data = crate::pipeline::denormalise(&x0, &self.model.motion_mean, &self.model.motion_std);
+        let data = denormalise(&x0, &self.model.motion_mean, &self.model.motion_std);
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite(format!(
                 "{}: denormalised motion at frame {} is not finite",
@@ -484,7 +415,7 @@ pub(crate) fn sample_of(f: usize, model: &Model) -> u64 {
 
 /// Run a whole generation from a source of 16 kHz chunks (`read` appends up to `max`
 /// samples and returns how many; 0 = end), handing motion to `emit` as windows finish.
-/// Returns the first window's prosody vector.
+/// Returns every sampled window (frames and prosody vector), in order.
 pub fn generate_from_source(
     model: &Model,
     opts: &GenerateOptions,
@@ -492,8 +423,9 @@ pub fn generate_from_source(
     read: &mut dyn FnMut(&mut Vec<f32>, usize) -> Result<usize>,
     sampler: &mut dyn Sampler,
     emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
-) -> Result<Array1<f32>> {
+) -> Result<Vec<SampledWindow>> {
     let mut st = Streamer::new(model, opts)?;
+    st.sampled = Some(Vec::new());
     if let Some(n) = total_hint {
         st.set_total_samples(n);
     }
@@ -506,9 +438,7 @@ pub fn generate_from_source(
         st.push(&buf, sampler, emit)?;
     }
     st.finish(sampler, emit)?;
-    st.first_prosody
-        .take()
-        .ok_or_else(|| Error::Internal("no window was sampled".into()))
+    Ok(st.sampled.take().unwrap_or_default())
 }
 
 /// Samples read per chunk by [`generate_from_source`] (1 s at 16 kHz).
@@ -523,183 +453,4 @@ pub fn collect(chunks: &[MotionChunk], batch: usize, dim: usize) -> Array3<f32> 
         out.slice_mut(s![.., c.start..c.start + len, ..]).assign(&c.data);
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::frame_features;
-    use crate::testing::fixtures_dir;
-    use ndarray::Array2;
-
-    /// A sampler that records what each call (window) was given and returns zeros.
-    #[derive(Default)]
-    struct Spy {
-        /// Per call: N, the prosody rows `[B, E]`, the frame features `[B, N, frame_dim]`.
-        calls: Vec<(usize, Array2<f32>, Option<Array3<f32>>)>,
-    }
-
-    impl Sampler for Spy {
-        fn sample(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
-            self.calls.push((
-                req.frames,
-                req.prosody.to_owned(),
-                req.frame_features.map(|f| f.to_owned()),
-            ));
-            Ok(Array3::zeros((req.batch(), req.frames, 129)))
-        }
-    }
-
-    fn model(name: &str) -> Model {
-        Model::load(fixtures_dir().join(name)).expect("fixture model")
-    }
-
-    /// 69.2 frames of speech-like 16 kHz audio: windows of 20 overlapping by 6 are
-    /// [0, 20), [14, 34), [28, 48), [42, 62) and the last, [49, 69), plus samples past frame 69.
-    fn speech() -> Vec<f32> {
-        (0..36_923)
-            .map(|i| {
-                let t = i as f32 / 16_000.0;
-                let env = 0.5 + 0.5 * (2.0 * std::f32::consts::PI * 3.0 * t).sin();
-                env * (0.3 * (2.0 * std::f32::consts::PI * 140.0 * t).sin() + 0.1 * (i as f32 * 0.37).sin())
-            })
-            .collect()
-    }
-
-    const WINDOWS: [(usize, usize); 5] = [(0, 20), (14, 34), (28, 48), (42, 62), (49, 69)];
-
-    fn opts() -> GenerateOptions {
-        GenerateOptions {
-            steps: Some(2),
-            num_samples: 2,
-            window: WindowOptions {
-                window: Some(20),
-                overlap: 6,
-                crossfade: 3,
-            },
-            ..GenerateOptions::default()
-        }
-    }
-
-    /// The prosody vector and features of frames [s, e), computed directly on the whole
-    /// buffer's slice for them (`[sample_of(s), sample_of(e))`), not through the pipeline.
-    fn direct(model: &Model, wave: &[f32], (s, e): (usize, usize)) -> (Array1<f32>, Array2<f32>) {
-        let span = &wave[s * 16_000 / 30..e * 16_000 / 30];
-        let fbank = audio::fbank(span).unwrap();
-        let normed = audio::gcmvn(&fbank, &model.gcmvn_mean, &model.gcmvn_std);
-        let (prosody, mfa) = model
-            .prosody_encoder
-            .forward_with_mfa(&mut crate::ecapa_tdnn::EcapaWorkspace::new(), normed.view())
-            .unwrap();
-        let n = e - s;
-        let mut f = Array2::<f32>::zeros((n, mfa.nrows() + 2));
-        f.slice_mut(s![.., ..mfa.nrows()])
-            .assign(&frame_features::pool_fbank_frames(mfa.view(), n));
-        f.slice_mut(s![.., mfa.nrows()..])
-            .assign(&frame_features::energy(span, n));
-        (prosody, f)
-    }
-
-    /// Every window of a frame model is conditioned on exactly its own frames' samples.
-    /// (Planted once: reading each window's audio from `sample_of(start + 1)` to
-    /// `sample_of(end + 1)` in `Streamer::run_window` — a one-frame shift of its slice — fails
-    /// this test at window 0's features, frames [0, 20) read as [1, 21); the test of a model
-    /// without frame features below fails on it too, at window 0's prosody vector.)
-    #[test]
-    fn each_window_reads_exactly_its_own_frames() {
-        let model = model("model_tiny_frames.safetensors");
-        let wave = speech();
-        let input = crate::pipeline::AudioInput::Samples {
-            samples: &wave,
-            sample_rate: 16_000,
-        };
-        let mut spy = Spy::default();
-        crate::pipeline::generate(&model, &input, &opts(), &mut spy).unwrap();
-        assert_eq!(spy.calls.len(), WINDOWS.len());
-        for (k, ((n, prosody, feats), &(s, e))) in spy.calls.iter().zip(&WINDOWS).enumerate() {
-            assert_eq!(*n, e - s, "window {k}");
-            let (want_e, want_f) = direct(&model, &wave, (s, e));
-            let feats = feats.as_ref().expect("a frame model gets frame features");
-            assert_eq!(feats.dim(), (2, *n, 50), "window {k}");
-            for b in 0..2 {
-                assert_eq!(
-                    feats.index_axis(Axis(0), b),
-                    want_f,
-                    "window {k} ({s}..{e}) features, sample {b}"
-                );
-                assert_eq!(prosody.row(b), want_e, "window {k} ({s}..{e}) prosody, sample {b}");
-            }
-        }
-
-        // The same windows when the audio is pushed in odd-sized chunks.
-        let mut st = Streamer::new(&model, &opts()).unwrap();
-        let mut pushed = Spy::default();
-        let mut emit = |_: MotionChunk| Ok(());
-        for chunk in wave.chunks(777) {
-            st.push(chunk, &mut pushed, &mut emit).unwrap();
-        }
-        st.finish(&mut pushed, &mut emit).unwrap();
-        assert_eq!(pushed.calls, spy.calls);
-
-        // A caller's prosody vector replaces the prosody vector only.
-        let style = Array1::from_elem(16, 0.25f32);
-        let mut styled = Spy::default();
-        let o = GenerateOptions {
-            prosody: Some(style.clone()),
-            ..opts()
-        };
-        crate::pipeline::generate(&model, &input, &o, &mut styled).unwrap();
-        for (a, b) in styled.calls.iter().zip(&spy.calls) {
-            assert!(a.1.rows().into_iter().all(|r| r == style));
-            assert_eq!(a.2, b.2, "frame features still from the speech");
-        }
-
-        // One window: exactly [0, sample_of(N)), not the samples after the last whole frame.
-        let short = &wave[..15 * 16_000 / 30 + 500];
-        let mut one = Spy::default();
-        let input = crate::pipeline::AudioInput::Samples {
-            samples: short,
-            sample_rate: 16_000,
-        };
-        crate::pipeline::generate(&model, &input, &opts(), &mut one).unwrap();
-        let (want_e, want_f) = direct(&model, &wave, (0, 15));
-        assert_eq!(one.calls.len(), 1);
-        assert_eq!(one.calls[0].1.row(0), want_e);
-        assert_eq!(one.calls[0].2.as_ref().unwrap().index_axis(Axis(0), 1), want_f);
-    }
-
-    /// A model without frame features keeps its slices: each window's prosody vector from its
-    /// frames' samples, the last one's to the end of the stream (the partial frame included),
-    /// and one window's from the whole clip; no frame features.
-    #[test]
-    fn a_model_without_frame_features_reads_the_audio_as_before() {
-        let model = model("model_tiny.safetensors");
-        let wave = speech();
-        let input = crate::pipeline::AudioInput::Samples {
-            samples: &wave,
-            sample_rate: 16_000,
-        };
-        let mut spy = Spy::default();
-        crate::pipeline::generate(&model, &input, &opts(), &mut spy).unwrap();
-        assert_eq!(spy.calls.len(), WINDOWS.len());
-        for (k, ((_, prosody, feats), &(s, e))) in spy.calls.iter().zip(&WINDOWS).enumerate() {
-            assert!(feats.is_none());
-            let z = if k + 1 == WINDOWS.len() {
-                wave.len()
-            } else {
-                e * 16_000 / 30
-            };
-            let want = model.prosody(&wave[s * 16_000 / 30..z]).unwrap();
-            assert_eq!(prosody.row(0), want, "window {k}");
-        }
-        let short = &wave[..15 * 16_000 / 30 + 500];
-        let mut one = Spy::default();
-        let input = crate::pipeline::AudioInput::Samples {
-            samples: short,
-            sample_rate: 16_000,
-        };
-        crate::pipeline::generate(&model, &input, &opts(), &mut one).unwrap();
-        assert_eq!(one.calls[0].1.row(0), model.prosody(short).unwrap());
-        assert!(one.calls[0].2.is_none());
-    }
 }
