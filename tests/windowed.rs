@@ -11,7 +11,7 @@ use s2m::core::Error as CoreError;
 use s2m::core::diffusion::CpuSampler;
 use s2m::core::diffusion::SamplerKind;
 use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
-use s2m::core::testing::fixtures_dir;
+use s2m::core::testing::{Tolerance, fixtures_dir};
 use s2m::core::windowed::{Progress, Streamer, WindowOptions};
 use s2m::{Device, Generator};
 
@@ -50,6 +50,9 @@ fn audio_that_fits_one_window_is_unchanged_by_the_windowing_code() {
     let mut sampler = CpuSampler::new(&model.denoiser);
     let whole = s2m::core::pipeline::generate(&model, &input, &ddim(4), &mut sampler).unwrap();
     assert_eq!(whole.frames(), 45);
+    assert_eq!(whole.windows.len(), 1);
+    assert_eq!((whole.windows[0].start, whole.windows[0].end), (0, 45));
+    assert_eq!(whole.windows[0].prosody, whole.prosody);
     for window in [None, Some(50)] {
         let opts = GenerateOptions {
             window: WindowOptions {
@@ -221,6 +224,253 @@ fn bad_window_settings_are_refused_before_any_work() {
     }
 }
 
+/// Spy sampler slope (per frame) and boundary jump (normalised units; see [`SeamSpy`]).
+const SPY_SLOPE: f64 = 0.01;
+const SPY_JUMP: f64 = 0.02;
+
+/// What one sampling call (one window) was given and what the spy returned.
+struct SpyCall {
+    frames: usize,
+    prosody: ndarray::Array2<f32>,
+    /// `req.inpaint`'s known frames and their forward noise, `[B, P, 129]`.
+    inpaint: Option<(Array3<f32>, Array3<f32>)>,
+    /// What the spy returned (the window's normalised x0).
+    x0: Array3<f32>,
+}
+
+/// A sampler that records every request and returns a deterministic, model-like x0 (no
+/// denoiser runs). Value d of frame i of sample b, with `σ_d = 1 + d/129`, `β_b = 0.1·b`:
+/// - no inpainting: `σ_d·(SPY_SLOPE·i + β_b)`, a ramp;
+/// - P inpainted frames: the known frames as given for `i < P`, then the ramp continued from
+///   the last known frame plus a jump `σ_d·SPY_JUMP` (a weak model's pinned/free boundary):
+///   `known[P-1] + σ_d·(SPY_SLOPE·(i - P + 1) + SPY_JUMP)`.
+///
+/// So with correct seams the emitted motion is one ramp through every window, bent only by
+/// the jumps, each spread by the crossfade over C + 1 frame steps.
+#[derive(Default)]
+struct SeamSpy {
+    calls: Vec<SpyCall>,
+}
+
+impl s2m::core::diffusion::Sampler for SeamSpy {
+    fn sample(&mut self, req: &s2m::core::diffusion::SampleRequest<'_>) -> s2m::core::Result<Array3<f32>> {
+        let (b, n, dim) = (req.batch(), req.frames, 129);
+        let sigma = |d: usize| 1.0 + d as f64 / 129.0;
+        let mut x0 = Array3::<f32>::zeros((b, n, dim));
+        let known = req.inpaint.map(|p| p.known).filter(|k| k.shape()[1] > 0);
+        for ((s, i, d), v) in x0.indexed_iter_mut() {
+            *v = match &known {
+                Some(k) if i < k.shape()[1] => k[[s, i, d]],
+                Some(k) => {
+                    let p = k.shape()[1];
+                    (f64::from(k[[s, p - 1, d]]) + sigma(d) * (SPY_SLOPE * (i - p + 1) as f64 + SPY_JUMP)) as f32
+                }
+                None => (sigma(d) * (SPY_SLOPE * i as f64 + 0.1 * s as f64)) as f32,
+            };
+        }
+        self.calls.push(SpyCall {
+            frames: n,
+            prosody: req.prosody.to_owned(),
+            inpaint: req.inpaint.map(|p| (p.known.to_owned(), p.eps.to_owned())),
+            x0: x0.clone(),
+        });
+        Ok(x0)
+    }
+}
+
+/// The window layout of the module docs (`s2m::core::windowed`), computed here on its own:
+/// window 0 is `[0, W)`, window k starts at `min(end_{k-1} - O, N - W)`.
+fn window_layout(n: usize, w: usize, o: usize) -> Vec<(usize, usize)> {
+    let mut out = vec![(0, w.min(n))];
+    while out.last().unwrap().1 < n {
+        let end = out.last().unwrap().1;
+        let start = (end - o).min(n - w);
+        out.push((start, start + w));
+    }
+    out
+}
+
+/// 66 frames (2.2 s) of speech in windows of 20 sharing 8, crossfading 4, 2 samples, through
+/// the spy: `[0, 20), [12, 32), [24, 44), [36, 56)` and the last, `[46, 66)` (10 shared frames).
+/// (C = 4 keeps the planted "4 frames late" slice inside the previous window.)
+fn seam_spy_run() -> (Model, SeamSpy, s2m::core::pipeline::Motion, (usize, usize, usize)) {
+    let model = tiny();
+    let audio = speech(2.2);
+    let (w, o, c) = (20, 8, 4);
+    let opts = GenerateOptions {
+        num_samples: 2,
+        window: WindowOptions {
+            window: Some(w),
+            overlap: o,
+            crossfade: c,
+        },
+        ..ddim(2)
+    };
+    let input = AudioInput::Samples {
+        samples: &audio,
+        sample_rate: 16_000,
+    };
+    let mut spy = SeamSpy::default();
+    let m = s2m::core::pipeline::generate(&model, &input, &opts, &mut spy).unwrap();
+    assert_eq!(m.data.dim(), (2, 66, 129));
+    (model, spy, m, (w, o, c))
+}
+
+/// The seam mechanism, exactly, on what the sampler saw and what came out (the spy's x0 is
+/// known, so nothing here depends on a model or on noise):
+/// (a) window k ≥ 1 is asked to inpaint exactly the shared frames before the crossfade,
+///     `[s_k, end_{k-1} - C)` (O - C of them; more for the last window, which starts early),
+///     with known = the x0 the spy returned for window k-1 at offset `s_k - s_{k-1}`, bit for
+///     bit, and forward noise from the documented stream; window 0 inpaints nothing;
+/// (b) every emitted frame is `old + w·(new − old)` in a crossfade, `w = (i + 1)/(C + 1)` for
+///     its i-th frame, and one window's own output elsewhere (the module docs' formula,
+///     evaluated here in f64 from the spy's records), denormalised: max abs error ≤ 1e-6 (the
+///     library's f32 blend and denormalisation round twice on values up to 1.4: ~2e-7).
+///
+/// Planted once each in `Streamer::run_window` (windowed.rs): inpainting off (no
+/// `SampleRequest::inpaint`) fails (a): "window 1 is not inpainted"; the crossfade loop removed
+/// fails (b): "emitted motion vs old + w·(new − old) …: 4128/17028 elements outside
+/// |a-e| <= 1e-6", worst 0.0148 at [0, 52, 110]; the known frames taken 4 frames late
+/// (`start - p.start + 4`) fails (a): "window 1: known frames vs window 0's x0 at offset 12
+/// [2, 4, 129]: 1032/1032 elements outside", worst 0.080 (4 frames of the ramp). The bundled
+/// model's statistic below passes all three.
+#[test]
+fn each_window_continues_the_previous_windows_x0_and_seams_crossfade_by_the_documented_weights() {
+    let (model, spy, m, (w, o, c)) = seam_spy_run();
+    let n = m.frames();
+    let layout = window_layout(n, w, o);
+    assert_eq!(layout, [(0, 20), (12, 32), (24, 44), (36, 56), (46, 66)]);
+    assert_eq!(spy.calls.len(), layout.len(), "one sampling call per window");
+    assert_eq!(m.windows.len(), layout.len(), "Motion::windows: every window");
+    assert_eq!(m.prosody, m.windows[0].prosody, "Motion::prosody is window 0's");
+    assert_ne!(m.windows[1].prosody, m.windows[0].prosody, "each window has its own");
+    let steps = 2u64;
+    for (k, (call, &(s, e))) in spy.calls.iter().zip(&layout).enumerate() {
+        assert_eq!(call.frames, e - s, "window {k}: frames");
+        // The run reports every window's frames and the prosody vector it was given.
+        assert_eq!(
+            (m.windows[k].start, m.windows[k].end),
+            (s, e),
+            "window {k}: Motion::windows"
+        );
+        assert_eq!(call.prosody.row(0), m.windows[k].prosody, "window {k}: prosody");
+        if k == 0 {
+            assert!(call.inpaint.is_none(), "window 0 is sampled freely");
+            continue;
+        }
+        let (known, eps) = call
+            .inpaint
+            .as_ref()
+            .unwrap_or_else(|| panic!("window {k} is not inpainted"));
+        let (ps, pe) = layout[k - 1];
+        let pinned = pe - c - s;
+        if k + 1 < layout.len() {
+            assert_eq!(pinned, o - c, "window {k}: a regular window pins O - C frames");
+        }
+        assert_eq!(
+            known.dim(),
+            (2, pinned, 129),
+            "window {k}: known frames [{s}, {})",
+            pe - c
+        );
+        assert_eq!(eps.dim(), known.dim(), "window {k}: forward noise");
+        let want = spy.calls[k - 1]
+            .x0
+            .slice(s![.., s - ps..s - ps + pinned, ..])
+            .to_owned();
+        s2m::core::testing::assert_close(
+            &format!("window {k}: known frames vs window {}'s x0 at offset {}", k - 1, s - ps),
+            known.as_slice().unwrap(),
+            want.as_slice().unwrap(),
+            known.shape(),
+            Tolerance::abs(0.0),
+        );
+        // The forward noise: sample b's stream of the window's seed, after x_T and the steps.
+        let seed = 5u64.wrapping_add((k as u64).wrapping_mul(s2m::core::windowed::WINDOW_SEED_STRIDE));
+        for b in 0..2 {
+            let mut z = vec![0f32; pinned * 129];
+            let offset = (steps + 1) * ((e - s) * 129) as u64;
+            s2m::core::noise::fill_normals(s2m::core::noise::stream_seed(seed, b), offset, &mut z);
+            assert_eq!(
+                eps.slice(s![b, .., ..]).iter().copied().collect::<Vec<_>>(),
+                z,
+                "window {k} sample {b}: forward noise"
+            );
+        }
+    }
+
+    // (b) The emitted motion from the spy's records and the documented formula.
+    let owner = |f: usize| {
+        (0..layout.len())
+            .rev()
+            .find(|&k| k == 0 || f >= layout[k - 1].1 - c)
+            .unwrap()
+    };
+    let mut want = Array3::<f32>::zeros(m.data.dim());
+    let mut fade_gap: f64 = 0.0;
+    for ((b, f, d), v) in want.indexed_iter_mut() {
+        let k = owner(f);
+        let (s, _) = layout[k];
+        let new = f64::from(spy.calls[k].x0[[b, f - s, d]]);
+        let x = if k > 0 && f < layout[k - 1].1 {
+            let (ps, pe) = layout[k - 1];
+            let i = f - (pe - c);
+            let wgt = (i + 1) as f64 / (c + 1) as f64;
+            let old = f64::from(spy.calls[k - 1].x0[[b, f - ps, d]]);
+            fade_gap = fade_gap.max((new - old).abs());
+            old + wgt * (new - old)
+        } else {
+            new
+        };
+        *v = (x * f64::from(model.motion_std[d]) + f64::from(model.motion_mean[d])) as f32;
+    }
+    assert!(
+        fade_gap > 0.01,
+        "the windows differ in every crossfade ({fade_gap}): the check has teeth"
+    );
+    s2m::core::testing::assert_close(
+        "emitted motion vs old + w·(new − old) in crossfades, the window's own x0 elsewhere",
+        m.data.as_slice().unwrap(),
+        want.as_slice().unwrap(),
+        m.data.shape(),
+        Tolerance::abs(1e-6),
+    );
+}
+
+/// A statistic with a bar the planted seam bugs cross: on the spy's motion (one ramp, plus a
+/// jump J at each window's pinned/free boundary), the worst frame-to-frame step's departure
+/// from the ramp's slope, in units of J/(C + 1), the step a correct crossfade spreads the jump
+/// into. Correct seams give exactly 1 (up to f32 rounding); bar 1.5. Planted (windowed.rs),
+/// measured: crossfade off 5.000 (the whole jump in one step, C + 1 = 5), inpainting off 6.000
+/// (window k starts its own ramp, 12 frames of slope behind), known frames 4 frames late 3.000
+/// (the jump plus 4 frames of slope).
+#[test]
+fn seams_on_a_continuous_sampler_step_no_more_than_the_crossfade_spreads_its_jump() {
+    let (model, _, m, (_, _, c)) = seam_spy_run();
+    let (batch, n, dim) = m.data.dim();
+    let unit = SPY_JUMP / (c + 1) as f64;
+    let (mut worst, mut at) = (0.0f64, (0, 0, 0));
+    for b in 0..batch {
+        for d in 0..dim {
+            let sigma = 1.0 + d as f64 / 129.0;
+            let (mean, std) = (f64::from(model.motion_mean[d]), f64::from(model.motion_std[d]));
+            let u = |f: usize| (f64::from(m.data[[b, f, d]]) - mean) / std / sigma;
+            for f in 0..n - 1 {
+                let dev = (u(f + 1) - u(f) - SPY_SLOPE).abs() / unit;
+                if dev > worst {
+                    (worst, at) = (dev, (b, f, d));
+                }
+            }
+        }
+    }
+    eprintln!("seam step on the spy: worst {worst:.3} × J/(C+1) at (sample, frame, value) {at:?}");
+    assert!(
+        worst <= 1.5,
+        "a seam steps {worst:.3} × J/(C+1) at (sample, frame, value) {at:?}; a correct crossfade spreads the jump to 1"
+    );
+    assert!(worst >= 0.99, "the spy's jumps reach the output ({worst:.3})");
+}
+
 /// Mean |x[f+1] - x[f]| over the 129 values, per frame pair, of sample 0.
 fn speed(data: &Array3<f32>) -> Vec<f64> {
     let n = data.dim().1;
@@ -237,6 +487,10 @@ fn speed(data: &Array3<f32>) -> Vec<f64> {
         .collect()
 }
 
+/// A guard against a hard cut only, on the trained model. With seed noise of 4.8–6.1 between
+/// seeds it cannot see the seam mechanism: planted in windowed.rs, inpainting off gives 7.26,
+/// the crossfade off 4.83 and the known frames 4 frames late 4.21, all under the bar (the
+/// exact checks above catch each). Only both off (a hard cut, 21–26) crosses it.
 #[test]
 fn seams_between_windows_move_no_faster_than_the_inside_of_the_windows() {
     // The bundled (trained) model: a random one moves like noise everywhere and would hide a
