@@ -16,8 +16,9 @@ pub enum Accum {
 /// `c = a · b` or `c += a · b` (see [`Accum`]) for f32 views of any strides, on the calling
 /// thread: `a [m, k]`, `b [k, n]` (pass `w.t()` for a PyTorch `[out, in]` weight), `c [m, n]`.
 ///
-/// The `gemm` crate (run-time AVX-512 / AVX2+FMA / NEON dispatch). Its reduction order for an
-/// element depends only on k, not on the row offset or count, as long as a piece avoids its
+/// gemm's f32 kernels (the `gemm-f32` crate; run-time AVX-512 / AVX2+FMA / NEON dispatch),
+/// called exactly as the `gemm` umbrella crate calls them. Their reduction order for an
+/// element depends only on k, not on the row offset or count, as long as a piece avoids their
 /// special small paths: one row (GEMV), at most 256 outputs (dot-product kernels), both m and
 /// n ≤ 64 with k > 512 (other k blocking). So callers may split the rows of `c` into pieces of
 /// ≥ 16 rows (n ≥ 17, or k ≤ 512 where n ≤ 64) between threads without changing a bit of the
@@ -44,35 +45,69 @@ pub fn gemm(mut c: ArrayViewMut2<f32>, a: ArrayView2<f32>, b: ArrayView2<f32>, a
     let (c_rs, c_cs) = (c.strides()[0], c.strides()[1]);
     let (a_rs, a_cs) = (a.strides()[0], a.strides()[1]);
     let (b_rs, b_cs) = (b.strides()[0], b.strides()[1]);
-    // SAFETY: `gemm::gemm` reads lhs[i, p] = *(lhs + i·lhs_rs + p·lhs_cs) for i < m, p < k,
+    let (c_ptr, a_ptr, b_ptr) = (c.as_mut_ptr(), a.as_ptr(), b.as_ptr());
+    // What gemm 0.19's umbrella `gemm::gemm` does before it calls this same f32 kernel, step for
+    // step, so the kernel sees the same problem and gives the same bits: a destination whose
+    // columns are closer together than its rows is transposed (cᵀ = bᵀ · aᵀ: the micro-kernel
+    // prefers column-major), then a negative stride is flipped to start at the other end.
+    let (m, n, mut dst_cs, mut dst_rs, mut lhs, mut lhs_cs, mut lhs_rs, mut rhs, mut rhs_cs, mut rhs_rs) =
+        if c_cs.abs() < c_rs.abs() {
+            (n, m, c_rs, c_cs, b_ptr, b_rs, b_cs, a_ptr, a_rs, a_cs)
+        } else {
+            (m, n, c_cs, c_rs, a_ptr, a_cs, a_rs, b_ptr, b_cs, b_rs)
+        };
+    let mut dst = c_ptr;
+    if dst_rs < 0 && m > 0 {
+        dst = dst.wrapping_offset((m - 1) as isize * dst_rs);
+        dst_rs = -dst_rs;
+        lhs = lhs.wrapping_offset((m - 1) as isize * lhs_rs);
+        lhs_rs = -lhs_rs;
+    }
+    if dst_cs < 0 && n > 0 {
+        dst = dst.wrapping_offset((n - 1) as isize * dst_cs);
+        dst_cs = -dst_cs;
+        rhs = rhs.wrapping_offset((n - 1) as isize * rhs_cs);
+        rhs_cs = -rhs_cs;
+    }
+    if lhs_cs < 0 && k > 0 {
+        lhs = lhs.wrapping_offset((k - 1) as isize * lhs_cs);
+        lhs_cs = -lhs_cs;
+        rhs = rhs.wrapping_offset((k - 1) as isize * rhs_rs);
+        rhs_rs = -rhs_rs;
+    }
+    // SAFETY: the kernel reads lhs[i, p] = *(lhs + i·lhs_rs + p·lhs_cs) for i < m, p < k,
     // rhs[p, j] likewise for p < k, j < n, and reads (when read_dst) and writes dst[i, j] for
     // i < m, j < n; nothing else. The pointers and strides are those of ndarray views of exactly
     // these shapes (checked above, none empty), whose every in-shape index addresses an
     // initialised f32 inside the view's allocation (the views' invariant; `as_ptr` is element
-    // [0, 0], so negative strides are fine). `c` is a mutable view: its elements do not overlap
-    // one another, and it cannot overlap `a` or `b`, which are shared borrows alive at the same
-    // time. `Parallelism::None` runs on this thread only, and `T = f32` is a supported type.
+    // [0, 0], so negative strides are fine). The re-addressing above keeps that: a transpose
+    // swaps m with n, lhs with rhs and each view's two strides (the same elements), and a flip
+    // moves a pointer to the last in-shape element along that axis and negates the stride (the
+    // same elements, in reverse order), so every `wrapping_offset` lands inside the view.
+    // `c` is a mutable view: its elements do not overlap one another, and it cannot overlap
+    // `a` or `b`, which are shared borrows alive at the same time. `Parallelism::None` runs on
+    // this thread only.
     unsafe {
-        gemm::gemm(
+        gemm_f32::gemm::f32::get_gemm_fn()(
             m,
             n,
             k,
-            c.as_mut_ptr(),
-            c_cs,
-            c_rs,
+            dst,
+            dst_cs,
+            dst_rs,
             accum == Accum::Add,
-            a.as_ptr(),
-            a_cs,
-            a_rs,
-            b.as_ptr(),
-            b_cs,
-            b_rs,
+            lhs,
+            lhs_cs,
+            lhs_rs,
+            rhs,
+            rhs_cs,
+            rhs_rs,
             1.0,
             1.0,
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            gemm_common::Parallelism::None,
         );
     }
     Ok(())
