@@ -3,7 +3,7 @@
 //! partial is left behind).
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -140,10 +140,16 @@ struct CommonArgs {
     /// bundled model). Audio up to one window is one sampling call.
     #[arg(long)]
     window: Option<f64>,
-    /// Seconds each window shares with the previous one (inpainted seam, then an 8-frame
-    /// crossfade).
+    /// Seconds each window shares with the previous one: its first overlap − crossfade
+    /// seconds are inpainted from the previous window, the rest crossfaded. Must be shorter
+    /// than the window.
     #[arg(long, default_value_t = 1.0)]
     overlap: f64,
+    /// Linear crossfade at the end of each shared stretch, in seconds; shorter than --overlap
+    /// (0: none). Default: the library's 0.5 s (15 frames at 30 fps), or half the overlap when
+    /// that is shorter.
+    #[arg(long)]
+    crossfade: Option<f64>,
     /// Where to run the sampler. auto: a hardware GPU if there is one, else the CPU.
     /// gpu: any adapter, a software one (lavapipe) included.
     #[arg(long, value_enum, default_value_t = DeviceArg::Auto)]
@@ -296,8 +302,8 @@ fn is_broken_pipe(e: &anyhow::Error) -> bool {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    // Refuse an output path that cannot receive the file before any work is done
-    // (`write_npy_atomic` checks again at write time).
+    // Refuse an output path that cannot receive the file before any work is done (the
+    // writers check again at write time).
     let outputs: Vec<&PathBuf> = match &cli.command {
         Command::Generate(a) => a.output.iter().collect(),
         Command::Fbank { output, .. } | Command::Prosody { output, .. } => vec![output],
@@ -358,14 +364,31 @@ pub(crate) fn setup(c: &CommonArgs) -> Result<(Generator, GenerateOptions, Skele
         }
         Ok((secs * fps).round() as usize)
     };
+    let overlap = to_frames(c.overlap, "overlap")?;
+    let crossfade = match c.crossfade {
+        Some(secs) if secs.is_finite() && secs >= 0.0 && secs * fps < 1e9 => (secs * fps).round() as usize,
+        Some(secs) => bail!("--crossfade {secs} must be a number of seconds, 0 or more"),
+        None => WindowOptions::default_crossfade(overlap),
+    };
     let window = WindowOptions {
         window: c.window.map(|w| to_frames(w, "window")).transpose()?,
-        overlap: to_frames(c.overlap, "overlap")?,
-        ..WindowOptions::default()
+        overlap,
+        crossfade,
     };
-    let mut window = window;
-    window.crossfade = window.crossfade.min(window.overlap.saturating_sub(1));
-    window.resolve(&model)?;
+    // Checked against each other (and the model's window) before any work; the library's
+    // message names the frame counts, this line the flags they came from.
+    window.resolve(&model).with_context(|| {
+        let frames = |n: usize| format!("{n} frames");
+        format!(
+            "window settings at {fps} fps: --window {}, --overlap {} s ({}), --crossfade {} ({})",
+            c.window
+                .map_or("default (the model's)".to_string(), |w| format!("{w} s")),
+            c.overlap,
+            frames(overlap),
+            c.crossfade.map_or("default".to_string(), |s| format!("{s} s")),
+            frames(crossfade)
+        )
+    })?;
     let opts = GenerateOptions {
         sampler: match c.sampler {
             SamplerArg::Ddpm => SamplerKind::Ddpm,
@@ -495,37 +518,32 @@ pub(crate) fn check_output_path(path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Write an array as .npy to a temporary file beside `path`, then rename it into place, so a
-/// failure never leaves a partial output.
+/// Write an f32 array of any shape as .npy through the library's one atomic writer,
+/// [`s2m::core::export::write_atomic`] (a fresh temporary file beside `path`, flushed and
+/// synced, renamed into place, the directory synced; on any failure, a panic included, the
+/// temporary file is removed and a file already at `path` is left as it was): whole or not at
+/// all. The output's directory is created first.
 pub(crate) fn write_npy_atomic<A, D>(path: &Path, arr: &ndarray::ArrayBase<A, D>) -> Result<()>
 where
     A: ndarray::Data<Elem = f32>,
     D: ndarray::Dimension,
 {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
     check_output_path(path)?;
-    let name = path
-        .file_name()
-        .with_context(|| format!("{}: not a file path", path.display()))?;
-    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create the output directory", dir.display()))?;
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
-    let result = (|| -> Result<()> {
-        let f = File::create(&tmp)
-            .with_context(|| format!("{}: cannot create the temporary file {}", path.display(), tmp.display()))?;
-        let mut w = BufWriter::new(f);
-        arr.write_npy(&mut w)
-            .with_context(|| format!("{}: write failed", tmp.display()))?;
-        w.flush()?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot rename into place", path.display()))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create the output directory", dir.display()))?;
+    s2m::core::export::write_atomic(path, |w| {
+        arr.write_npy(w).map_err(|e| match e {
+            ndarray_npy::WriteNpyError::Io(source) => s2m::core::Error::Io {
+                path: path.to_owned(),
+                source,
+            },
+            other => s2m::core::Error::InvalidArgument(format!("{}: cannot encode as .npy: {other}", path.display())),
+        })
+    })?;
+    Ok(())
 }
 
 /// `s2m info`: everything goes to standard output through one locked handle. A write error

@@ -294,6 +294,129 @@ fn fbank_and_prosody_commands_write_arrays() {
     assert_close("prosody norm", &[norm], &[1.0], &[1], Tolerance::abs(1e-5));
 }
 
+/// The `.npy` writers go through the library's `export::write_atomic`: an existing output is
+/// replaced whole, and no temporary file is left beside it.
+#[test]
+fn npy_outputs_replace_an_existing_file_whole_and_leave_no_temporary_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("speech.wav");
+    write_wav(&wav, &speechy(16000, 16000.0), 16000);
+    let out = dir.path().join("out.npy");
+    std::fs::write(&out, vec![7u8; 100_000]).unwrap();
+    assert_ok(&s2m(&["fbank", p(&wav), "-o", p(&out)]));
+    assert_eq!(read_npy(&out).shape(), &[98, 80]);
+    // Into a directory that does not exist yet: created.
+    let nested = dir.path().join("new/dir/e.npy");
+    assert_ok(&s2m(&["prosody", p(&wav), "--model", p(&model()), "-o", p(&nested)]));
+    assert_eq!(read_npy(&nested).ndim(), 1);
+    for d in [dir.path().to_path_buf(), dir.path().join("new/dir")] {
+        let names: Vec<String> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains(".tmp"))
+            .collect();
+        assert!(names.is_empty(), "{}: temporary files left: {names:?}", d.display());
+    }
+}
+
+/// Window settings are checked against each other before any work: an error naming the flags
+/// and the frame counts, exit 1, no panic, no output file.
+#[test]
+fn crossfade_and_overlap_are_checked_against_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("speech.wav");
+    write_wav(&wav, &speechy(48_000, 16000.0), 16000); // 3 s: 90 frames, over the 64-frame window
+    let out = dir.path().join("m.npy");
+    const QUICK: [(&str, &str); 3] = [("--device", "cpu"), ("--steps", "2"), ("--sampler", "ddim")];
+    for (flags, needles) in [
+        (
+            &[("--overlap", "0.5"), ("--crossfade", "0.5")][..],
+            &[
+                "crossfade = 15 frames must be less than the overlap (15 frames)",
+                "--crossfade 0.5 s",
+            ][..],
+        ),
+        (
+            &[("--crossfade", "2")][..],
+            &["crossfade = 60 frames must be less than the overlap (30 frames)"][..],
+        ),
+        (
+            &[("--window", "1"), ("--overlap", "1")][..],
+            &[
+                "overlap = 30 frames must be at least 1 and less than the window (30 frames)",
+                "--window 1 s",
+            ][..],
+        ),
+        (
+            &[("--crossfade", "inf")][..],
+            &["--crossfade inf must be a number of seconds"][..],
+        ),
+    ] {
+        let mut opts = QUICK.to_vec();
+        opts.extend_from_slice(flags);
+        let r = generate(&wav, &model(), &out, &opts);
+        assert_clean_failure(&r, "crossfade", &out);
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        for n in needles {
+            assert!(stderr.contains(n), "{flags:?}: the error should say {n:?}: {stderr}");
+        }
+    }
+}
+
+/// `--crossfade` reaches the library: the binary's motion is, bit for bit, the library's with
+/// those window settings; without it, a short overlap gets half of it as crossfade (not one
+/// inpainted frame, as before).
+#[test]
+fn crossfade_flag_sets_the_seams_crossfade() {
+    use s2m::core::diffusion::{CpuSampler, SamplerKind};
+    use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
+    use s2m::core::windowed::WindowOptions;
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("speech.wav");
+    write_wav(&wav, &speechy(48_000, 16000.0), 16000); // 90 frames: 5 windows of 30 sharing 15
+    let model_file = model();
+    let lib = |crossfade: usize| {
+        let model = Model::load(&model_file).unwrap();
+        let opts = GenerateOptions {
+            sampler: SamplerKind::Ddim { eta: 0.0 },
+            steps: Some(2),
+            window: WindowOptions {
+                window: Some(30),
+                overlap: 15,
+                crossfade,
+            },
+            ..GenerateOptions::default()
+        };
+        let m = s2m::core::pipeline::generate(
+            &model,
+            &AudioInput::Path(&wav),
+            &opts,
+            &mut CpuSampler::new(&model.denoiser),
+        )
+        .unwrap();
+        m.data.index_axis(ndarray::Axis(0), 0).to_owned().into_dyn()
+    };
+    let cli = |extra: &[(&str, &str)], name: &str| {
+        let out = dir.path().join(name);
+        let mut opts = vec![
+            ("--device", "cpu"),
+            ("--steps", "2"),
+            ("--sampler", "ddim"),
+            ("--window", "1"),
+            ("--overlap", "0.5"),
+        ];
+        opts.extend_from_slice(extra);
+        assert_ok(&generate(&wav, &model_file, &out, &opts));
+        read_npy(&out)
+    };
+    let fade6 = cli(&[("--crossfade", "0.2")], "c6.npy");
+    assert_eq!(fade6.shape(), &[90, 129]);
+    assert_eq!(fade6, lib(6), "--crossfade 0.2 is 6 frames");
+    assert_eq!(cli(&[("--crossfade", "0")], "c0.npy"), lib(0), "--crossfade 0: none");
+    assert_eq!(cli(&[], "default.npy"), lib(7), "default: half the 15-frame overlap");
+    assert_ne!(lib(6), lib(7), "the crossfade changes the motion");
+}
+
 #[test]
 fn info_prints_config_and_provenance() {
     let out = s2m(&["info", p(&model())]);
