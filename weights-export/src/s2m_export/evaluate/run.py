@@ -2,6 +2,13 @@
 never saw, and compare with real motion. Writes `metrics.json`, `metrics.md` (tables) and
 `metrics.png` to `--out`.
 
+Split (`--split`, as `train`'s; `eval_split`, recorded as `split` in metrics.json and in
+metrics.md): by default each speaker's longest clip is held out (`windows.split`) and the
+rows below marked `val` are those clips; with `--split beat2-csv` they are BEAT2's
+train_test_split.csv `test` takes (what published BEAT2 numbers use; `--eval-on val`: its
+`val` takes), and its `train` takes are the training split (FGD's autoencoder, the fidelity's
+train rows, the real-motion envelope and the real clips' energy-speed r).
+
 Sampling uses the PyTorch reference (the Rust CLI computes the same numbers to 1e-4, see
 tests/README.md). Rows:
 - validation clips (held back from training, speakers it trained on): K samples each
@@ -46,6 +53,7 @@ from ..diffusion import Schedule, q_sample, sample
 from ..export import S2MModel, load, weights_digest
 from ..mdm import guided
 from ..train.denoiser import TrainConfig, embed, training_clips
+from ..train.run import Split, add_split_args, resolve_split
 from . import autoencoder as aem
 from . import metrics as M
 
@@ -171,6 +179,82 @@ def fidelity_rows(model: S2MModel, train: list[Clip], val: list[Clip], ec: EvalC
             "validation": low_noise_fidelity(model, val, ec.seed)}
 
 
+EVAL_ON = ("test", "val")  # `--eval-on` (beat2-csv): which of the csv's takes are scored
+
+
+@dataclass
+class EvalSplit:
+    """The clips `evaluate` and `timing` use (`eval_split`)."""
+    train: list[Clip]  # the training split: FGD's autoencoder, fidelity's train rows
+    held: list[Clip]  # the clips scored (the `val ...` rows)
+    reference: list[Clip]  # the real-motion envelope and the real clips' energy-speed r
+    info: dict  # metrics.json / timing.json `split`
+
+
+def eval_split(clips: list[Clip], split: Split | None = None, eval_on: str | None = None
+               ) -> EvalSplit:
+    """The evaluation's clips under `split` (`train.run.resolve_split`; None: the default).
+    longest (default): train and validation as `windows.split`, the envelope over every loaded
+    clip (as always). beat2-csv: the csv's `eval_on` takes (default `test`) are scored, its
+    `train` takes are the training split and the envelope; `val` (when not scored) and
+    `additional` takes are not used."""
+    if split is None or split.method == "longest":
+        if eval_on:
+            raise ValueError("--eval-on needs --split beat2-csv (the default split holds out "
+                             "each speaker's longest clip)")
+        train, val = (split.parts["train"], split.parts["val"]) if split else win.split(clips)
+        info = {"method": "longest", "description": "each speaker's longest clip of >= 5 s "
+                "held out (windows.split)", "evaluated": "validation",
+                "train": _names(train), "held_out": _names(val)}
+        return EvalSplit(train, val, clips, info)
+    on = eval_on or "test"
+    if on not in EVAL_ON:
+        raise ValueError(f"unknown --eval-on {on!r} ({', '.join(EVAL_ON)})")
+    where = " + ".join(map(str, split.files))
+    held = split.parts[on]
+    if not held:
+        raise ValueError(f"{where}: no loaded clip is a `{on}` take (--eval-on {on})")
+    info = {"method": "beat2-csv", "csv": [str(f) for f in split.files], "evaluated": on,
+            "description": f"BEAT2 train_test_split.csv: its {on} takes scored, its train "
+            "takes the training split and envelope",
+            "counts": {k: len(v) for k, v in split.parts.items()},
+            "train": _names(split.parts["train"]), "held_out": _names(held)}
+    return EvalSplit(split.parts["train"], held, split.parts["train"], info)
+
+
+def _names(clips: list[Clip]) -> list[str]:
+    return [f"{c.speaker}/{c.name}" for c in clips]
+
+
+def split_line(info: dict | None) -> str:
+    """metrics.md's / timing.md's sentence on the split (results from before it: none)."""
+    if not info:
+        return ""
+    n = len(info["train"])
+    if info["method"] == "longest":
+        return (f"Split: longest (each speaker's longest clip of >= 5 s held out): "
+                f"{len(info['held_out'])} validation clip(s), {n} training clip(s).")
+    return (f"Split: beat2-csv ({', '.join(info['csv'])}): the `val` rows are its "
+            f"{len(info['held_out'])} `{info['evaluated']}` take(s); its {n} `train` take(s) "
+            "are the training split.")
+
+
+def add_eval_split_args(p) -> None:
+    """`--split`, `--split-csv` (as train's) and `--eval-on`, for evaluate and timing."""
+    add_split_args(p, "which clips are scored: longest (default: each speaker's longest clip of "
+                      ">= 5 s, the clips `train` validates on) or beat2-csv (BEAT2's "
+                      "train_test_split.csv: its test takes are scored, its train takes are "
+                      "the training split; every loaded clip must be listed)")
+    p.add_argument("--eval-on", default=None, choices=EVAL_ON,
+                   help="with --split beat2-csv: score the csv's test takes (default; what "
+                        "published BEAT2 numbers use) or its val takes")
+
+
+def split_of_args(a, clips: list[Clip]) -> EvalSplit:
+    """`eval_split` of the `add_eval_split_args` flags."""
+    return eval_split(clips, resolve_split(a, clips), getattr(a, "eval_on", None))
+
+
 def render_style(style: str, text: str, voice: str = "en-us+m3") -> np.ndarray:
     rate, pitch, amp = STYLES[style]
     lang, variant = voice.split("+")
@@ -185,14 +269,17 @@ def _mean_stats(motions: list[np.ndarray]) -> dict:
 
 
 def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=print,
-             extra_wavs: list[str] | None = None) -> dict:
+             extra_wavs: list[str] | None = None, split: EvalSplit | None = None) -> dict:
+    """`split`: which clips are scored and trained the FGD autoencoder (`eval_split`; None:
+    the default split of `clips`)."""
     t0 = time.time()
+    sp = split or eval_split(clips)
     model = load(model_path)
     max_frames = model.cfg.motion.max_frames
-    train, val = win.split(clips)
+    train, val = sp.train, sp.held
     if not val:
         raise ValueError("no validation clips (a speaker with two or more clips is needed)")
-    real_long = [c for c in clips if c.seconds >= 5]
+    real_long = [c for c in sp.reference if c.seconds >= 5]
     out.mkdir(parents=True, exist_ok=True)
     mean = model.motion_mean.numpy()
     std = model.motion_std.numpy()
@@ -284,7 +371,7 @@ def evaluate(model_path: str, clips: list[Clip], ec: EvalConfig, out: Path, log=
     }
     fidelity = fidelity_rows(model, train, val, ec, log)
     result = {"model": model_path, "model_weights_sha256": weights_digest(model_path),
-              "config": ec.__dict__, "summary": summary, "validation": rows,
+              "config": ec.__dict__, "split": sp.info, "summary": summary, "validation": rows,
               "unseen": style_rows, "unseen_per_voice": per_voice, "real_envelope": envelope,
               "fidelity": fidelity}
     if ec.window:
@@ -389,8 +476,10 @@ def _fmt(v) -> str:
 def markdown(res: dict) -> str:
     ec = res["config"]
     lines = [f"Sampler {ec['sampler']}-{ec['steps']} (eta {ec['eta']}), guidance {ec['guidance']}, "
-             f"{ec['samples']} samples per input, seed {ec['seed']}.", "",
-             "| metric | value |", "|---|---:|"]
+             f"{ec['samples']} samples per input, seed {ec['seed']}.", ""]
+    if res.get("split"):
+        lines += [split_line(res["split"]), ""]
+    lines += ["| metric | value |", "|---|---:|"]
     lines += [f"| {k} | {_fmt(v)} |" for k, v in res["summary"].items()]
     lines += ["", "| input | part | speed gen / real (rad/s, 5-frame smoothed) | range gen / real "
               "(rad) | jitter gen / real | autocorr lag 5 gen / real |", "|---|---|---|---|---|---|"]
@@ -499,6 +588,7 @@ def add_parser(sub) -> None:
     e.add_argument("--model", required=True)
     e.add_argument("--talkshow", action="append", default=[], metavar="DIR")
     e.add_argument("--beat2", action="append", default=[], metavar="DIR")
+    add_eval_split_args(e)
     e.add_argument("--wav", action="append", default=[], help="extra unseen speech files")
     e.add_argument("--out", required=True)
     e.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm"])
@@ -553,10 +643,12 @@ def _cmd(a) -> int:
             raise SystemExit(f"evaluate: --window-frames/--overlap-frames/--crossfade-frames: "
                              f"{err}")
     clips = load_sources(a.talkshow, a.beat2)
+    split = split_of_args(a, clips)
     import sys
 
+    print(split_line(split.info), file=sys.stderr)
     res = evaluate(a.model, clips, ec, Path(a.out), log=lambda m: print(m, file=sys.stderr),
-                   extra_wavs=a.wav)
+                   extra_wavs=a.wav, split=split)
     print(markdown(res))
     return 0
 

@@ -16,7 +16,9 @@ Definitions (the frame-conditioning issue; `metrics.py` holds the functions):
 
 Inputs: the validation clips (their speech, up to the model's window) and every audio file
 given with `--speech` (real speech the model never heard), at the sampler given (default the
-CLI's: DDIM-20, guidance 2.5).
+CLI's: DDIM-20, guidance 2.5). The validation clips are `evaluate`'s (`--split`, `--split-csv`,
+`--eval-on` as there, `run.eval_split`: with `--split beat2-csv` the csv's test takes, and the
+real-clip reference is its train takes); the split is `split` in timing.json.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ from ..data import windows as win
 from ..data.clip import Clip
 from ..export import load, weights_digest
 from . import metrics as M
-from .run import EvalConfig, condition_of, generate
+from .run import (EvalConfig, EvalSplit, add_eval_split_args, condition_of, eval_split, generate,
+                  split_line, split_of_args)
 
 
 @dataclass
@@ -58,8 +61,11 @@ def read_speech(path: str, max_frames: int) -> Input:
     return Input(Path(path).name, a[: n * 16000 // 30], n, None)
 
 
-def inputs_of(clips: list[Clip], speech: list[str], max_frames: int) -> list[Input]:
-    _, val = win.split(clips)
+def inputs_of(clips: list[Clip], speech: list[str], max_frames: int,
+              held: list[Clip] | None = None) -> list[Input]:
+    """The `held` clips (default: the default split's validation clips of `clips`), then the
+    `speech` files."""
+    val = win.split(clips)[1] if held is None else held
     out = []
     for c in val:
         n = min(c.frames, max_frames)
@@ -192,10 +198,12 @@ def markdown(res: dict) -> str:
     ec = res["config"]
     lines = [f"Sampler {ec['sampler']}-{ec['steps']}, guidance {ec['guidance']}, "
              f"{res['seeds']} seeds per input; model weights sha256 "
-             f"`{res['model_weights_sha256'][:16]}`.", "",
-             "| input | timing gap | r / r shuffled | worst snap | prominent beat align | "
-             "real r | real snap | real beat align / shuffled speech |",
-             "|---|---:|---|---:|---:|---:|---:|---|"]
+             f"`{res['model_weights_sha256'][:16]}`.", ""]
+    if res.get("split"):
+        lines += [split_line(res["split"]), ""]
+    lines += ["| input | timing gap | r / r shuffled | worst snap | prominent beat align | "
+              "real r | real snap | real beat align / shuffled speech |",
+              "|---|---:|---|---:|---:|---:|---:|---|"]
     for name, r in res["inputs"].items():
         re = r.get("real")
         real = (f"{re['r']:+.3f} | {re['worst_snap']:.1f} | {re['beat_align_prominent']:.3f} / "
@@ -246,14 +254,17 @@ def default_style_pairs(speech: list[str]) -> list[tuple[str, np.ndarray, str, n
 
 def timing(model_path: str, clips: list[Clip], speech: list[str], ec: EvalConfig, seeds: int,
            out: Path, cli: str | None = None, long_seconds: float = 60.0, log=print,
-           style_pairs: list | None = None) -> dict:
+           style_pairs: list | None = None, split: EvalSplit | None = None) -> dict:
+    """`split`: the validation clips and the real reference (`run.eval_split`; None: the
+    default split of `clips`)."""
     t0 = time.time()
+    sp = split or eval_split(clips)
     model = load(model_path)
-    inputs = inputs_of(clips, speech, model.cfg.motion.max_frames)
+    inputs = inputs_of(clips, speech, model.cfg.motion.max_frames, sp.held)
     rows = measure(model, inputs, ec, seeds, log)
     val = [r for k, r in rows.items() if k.startswith("val ")]
     unseen = [r for k, r in rows.items() if not k.startswith("val ")]
-    real = real_reference(clips)
+    real = real_reference(sp.reference)
     summary = {
         "timing_gap_validation": float(np.mean([r["timing_gap"] for r in val])) if val else float("nan"),
         "timing_gap_validation_min": float(min(r["timing_gap"] for r in val)) if val else float("nan"),
@@ -271,7 +282,8 @@ def timing(model_path: str, clips: list[Clip], speech: list[str], ec: EvalConfig
         style = style_transfer(model, style_pairs, ec, seeds, log)
     res = {"model": model_path, "model_weights_sha256": weights_digest(model_path),
            "style": style,
-           "config": ec.__dict__, "seeds": seeds, "inputs": rows, "summary": summary,
+           "config": ec.__dict__, "split": sp.info, "seeds": seeds, "inputs": rows,
+           "summary": summary,
            "real": real, "long": long_run(model_path, speech, long_seconds, cli, log),
            "minutes": round((time.time() - t0) / 60, 1)}
     if res["long"]:
@@ -287,6 +299,7 @@ def add_parser(sub) -> None:
     t.add_argument("--model", required=True)
     t.add_argument("--talkshow", action="append", default=[], metavar="DIR")
     t.add_argument("--beat2", action="append", default=[], metavar="DIR")
+    add_eval_split_args(t)
     t.add_argument("--speech", action="append", default=[],
                    help="real speech without motion (any length; the first window is used)")
     t.add_argument("--out", required=True)
@@ -314,8 +327,11 @@ def _cmd(a) -> int:
         raise SystemExit("timing: --seeds must be at least 1")
     ec = EvalConfig(sampler=a.sampler, steps=a.steps, guidance=a.guidance, samples=1, seed=a.seed)
     clips = load_sources(a.talkshow, a.beat2)
+    split = split_of_args(a, clips)
+    print(split_line(split.info), file=sys.stderr)
     res = timing(a.model, clips, a.speech, ec, a.seeds, Path(a.out), cli=a.cli,
                  long_seconds=a.long_seconds, log=lambda m: print(m, file=sys.stderr),
-                 style_pairs=default_style_pairs(a.speech) if not a.no_style else None)
+                 style_pairs=default_style_pairs(a.speech) if not a.no_style else None,
+                 split=split)
     print(markdown(res))
     return 0

@@ -45,19 +45,31 @@ def load_sources(talkshow_dirs: list[str], beat2_dirs: list[str]) -> list[Clip]:
     return clips
 
 
-def split_clips(a, clips: list[Clip]) -> tuple[list[Clip], list[Clip], str]:
-    """(train, validation, a description for the provenance) by `--split`: `longest` (the
-    documented split, `win.split`) or `beat2-csv` (BEAT2's train_test_split.csv: its `train`
-    takes train, its `val` takes validate; `test` and `additional` takes are not used). The
-    csv is `--split-csv PATH` (which implies beat2-csv), else `train_test_split.csv` in every
-    `--beat2` root."""
+@dataclasses.dataclass
+class Split:
+    """`resolve_split`'s answer: the loaded clips by part, for `train`, `evaluate` and `timing`
+    alike."""
+    method: str  # "longest" or "beat2-csv"
+    parts: dict[str, list[Clip]]  # longest: train, val; beat2-csv: every win.SPLIT_TYPES type
+    files: list[Path]  # the split files read (beat2-csv)
+    rows: int  # their rows (beat2-csv)
+    note: str  # the words for a model's provenance
+
+
+def resolve_split(a, clips: list[Clip]) -> Split:
+    """The split `--split` / `--split-csv` ask for: `longest` (the documented split,
+    `win.split`) or `beat2-csv` (BEAT2's train_test_split.csv, `win.split_csv`). The csv is
+    `--split-csv PATH` (which implies beat2-csv), else `train_test_split.csv` in every
+    `--beat2` root (rows merged; a take with two types is refused). beat2-csv needs a loaded
+    `train` take."""
     how = getattr(a, "split", None) or ("beat2-csv" if getattr(a, "split_csv", None)
                                         else "longest")
     if how == "longest":
         if getattr(a, "split_csv", None):
             raise ValueError("--split-csv needs --split beat2-csv (or no --split)")
         train, val = win.split(clips)
-        return train, val, "split: longest clip per speaker held out"
+        return Split("longest", {"train": train, "val": val}, [], 0,
+                     "split: longest clip per speaker held out")
     if how != "beat2-csv":
         raise ValueError(f"unknown --split {how!r} ({', '.join(win.SPLIT_CHOICES)})")
     paths = [Path(a.split_csv)] if a.split_csv else \
@@ -74,11 +86,31 @@ def split_clips(a, clips: list[Clip]) -> tuple[list[Clip], list[Clip], str]:
             rows[take] = kind
     where = " + ".join(map(str, paths))
     parts = win.split_csv(clips, rows, where)
-    log(f"split {where}: " + ", ".join(f"{len(v)} {k}" for k, v in parts.items())
-        + f" of the loaded clips ({len(rows)} rows; test and additional takes are not used)")
     if not parts["train"]:
         raise ValueError(f"{where}: no loaded clip is a `train` take")
-    return parts["train"], parts["val"], f"split: BEAT2 {', '.join(p.name for p in paths)}"
+    return Split("beat2-csv", parts, paths, len(rows),
+                 f"split: BEAT2 {', '.join(p.name for p in paths)}")
+
+
+def split_clips(a, clips: list[Clip]) -> tuple[list[Clip], list[Clip], str]:
+    """(train, validation, a description for the provenance) by `--split` (`resolve_split`):
+    with beat2-csv, the csv's `train` takes train and its `val` takes validate; `test` and
+    `additional` takes are not used."""
+    s = resolve_split(a, clips)
+    if s.method == "beat2-csv":
+        log(f"split {' + '.join(map(str, s.files))}: "
+            + ", ".join(f"{len(v)} {k}" for k, v in s.parts.items())
+            + f" of the loaded clips ({s.rows} rows; test and additional takes are not used)")
+    return s.parts["train"], s.parts["val"], s.note
+
+
+def add_split_args(p, split_help: str) -> None:
+    """`--split` and `--split-csv` (`resolve_split`), for train, pretrain-encoder, evaluate and
+    timing; `split_help` says what the parts are used for."""
+    p.add_argument("--split", default=None, choices=win.SPLIT_CHOICES, help=split_help)
+    p.add_argument("--split-csv", default=None, metavar="PATH",
+                   help="the split file for --split beat2-csv (implies it; default: "
+                        "train_test_split.csv in each --beat2 root)")
 
 
 def git_commit() -> str:
@@ -221,14 +253,10 @@ def add_parsers(sub) -> None:
                             "with hand_component.json")
         p.add_argument("--beat2", action="append", default=[], metavar="DIR",
                        help="BEAT2 root (smplxflame_30/ + wave16k/)")
-        p.add_argument("--split", default=None, choices=win.SPLIT_CHOICES,
-                       help="train/validation split: longest (default: each speaker's longest "
-                            "clip of >= 5 s validates) or beat2-csv (BEAT2's "
-                            "train_test_split.csv: train takes train, val takes validate, test "
-                            "and additional takes are not used; every loaded clip must be listed)")
-        p.add_argument("--split-csv", default=None, metavar="PATH",
-                       help="the split file for --split beat2-csv (implies it; default: "
-                            "train_test_split.csv in each --beat2 root)")
+        add_split_args(p, "train/validation split: longest (default: each speaker's longest "
+                          "clip of >= 5 s validates) or beat2-csv (BEAT2's "
+                          "train_test_split.csv: train takes train, val takes validate, test "
+                          "and additional takes are not used; every loaded clip must be listed)")
         p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
 
     e = sub.add_parser("pretrain-encoder", help="pretrain the prosody encoder")
