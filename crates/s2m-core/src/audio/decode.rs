@@ -5,8 +5,9 @@
 //!   32-bit float): the same values as [`read_wav`](super::read_wav), bit for bit, and the
 //!   same errors for them. WAV encodings hound does not implement (by the fmt chunk's format
 //!   tag) — A-law, µ-law, IMA and Microsoft ADPCM, 64-bit float — go to symphonia's WAV reader
-//!   instead; one neither reads (e.g. MPEG-in-WAV) is "unsupported WAV encoding" with both
-//!   decoders' reasons.
+//!   instead, through the same chunk walk as hound's (a header it can follow: the `fmt `, `fact`
+//!   and `data` chunks, so a long `fact` or an odd `LIST` is read, not refused); one neither
+//!   reads (e.g. MPEG-in-WAV) is "unsupported WAV encoding" with both decoders' reasons.
 //! - Everything else goes to symphonia's probe: FLAC, MP3 (MPEG-1/2 layer III, ID3 tags
 //!   skipped), Ogg Vorbis. Other content — non-audio bytes, other codecs, truncated headers —
 //!   is [`Error::Audio`] naming the file, as are a sample rate of 0 and zero channels.
@@ -42,11 +43,11 @@ use symphonia::core::codecs::audio::{AudioDecoder, AudioDecoderOptions};
 use symphonia::core::errors::Error as SymError;
 use symphonia::core::formats::probe::Hint;
 use symphonia::core::formats::{FormatOptions, FormatReader, TrackType};
-use symphonia::core::io::MediaSourceStream;
+use symphonia::core::io::{MediaSource, MediaSourceStream, ReadOnlySource};
 use symphonia::core::meta::MetadataOptions;
 
 use super::resample::StreamingResampler;
-use super::wav::{MAX_WAV_SAMPLES, WavStream, mix};
+use super::wav::{MAX_WAV_SAMPLES, WavStream, mix, scan_header_for_symphonia};
 use super::{Downmix, SAMPLE_RATE, Waveform};
 use crate::error::{Error, Result};
 
@@ -128,9 +129,12 @@ impl AudioReader {
             if !hound_refuses_encoding(head, got < 4096) {
                 return Err(hound);
             }
-            // An encoding hound does not decode: symphonia's WAV reader may.
+            // An encoding hound does not decode: symphonia's WAV reader may, given a header it
+            // can follow (`scan_header_for_symphonia`), read on as a plain stream.
             let file = File::open(path).map_err(io)?;
-            return match SymphoniaStream::open(file, path, downmix, limit) {
+            let scanned = scan_header_for_symphonia(BufReader::new(file)).map_err(io)?;
+            let source = Box::new(ReadOnlySource::new(scanned));
+            return match SymphoniaStream::open(source, path, downmix, limit) {
                 Ok((s, info)) => Ok(Self {
                     source: Source::Symphonia(Box::new(s)),
                     info,
@@ -147,7 +151,7 @@ impl AudioReader {
                 }),
             };
         }
-        let (s, info) = SymphoniaStream::open(file, path, downmix, limit)?;
+        let (s, info) = SymphoniaStream::open(Box::new(file), path, downmix, limit)?;
         Ok(Self {
             source: Source::Symphonia(Box::new(s)),
             info,
@@ -289,16 +293,26 @@ impl std::fmt::Debug for SymphoniaStream {
 }
 
 impl SymphoniaStream {
-    fn open(file: File, path: &Path, downmix: Downmix, limit: Option<usize>) -> Result<(Self, AudioInfo)> {
-        guarded(path, || Self::open_unguarded(file, path, downmix, limit))
+    fn open(
+        source: Box<dyn MediaSource>,
+        path: &Path,
+        downmix: Downmix,
+        limit: Option<usize>,
+    ) -> Result<(Self, AudioInfo)> {
+        guarded(path, || Self::open_unguarded(source, path, downmix, limit))
     }
 
-    fn open_unguarded(file: File, path: &Path, downmix: Downmix, limit: Option<usize>) -> Result<(Self, AudioInfo)> {
+    fn open_unguarded(
+        source: Box<dyn MediaSource>,
+        path: &Path,
+        downmix: Downmix,
+        limit: Option<usize>,
+    ) -> Result<(Self, AudioInfo)> {
         let err = |msg: String| Error::Audio {
             path: path.to_owned(),
             msg,
         };
-        let mss = MediaSourceStream::new(Box::new(file), Default::default());
+        let mss = MediaSourceStream::new(source, Default::default());
         let mut hint = Hint::new();
         if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
             hint.with_extension(&ext.to_ascii_lowercase());

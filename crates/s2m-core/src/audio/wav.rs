@@ -57,7 +57,31 @@ pub(crate) type Scanned<R> = std::io::Chain<std::io::Cursor<Vec<u8>>, R>;
 /// RIFF/WAVE, a truncated chunk, a size beyond the file or [`MAX_HEADER_SCAN`]) goes to hound
 /// unchanged, so its
 /// verdict and messages stay what they were.
-pub(crate) fn scan_header<R: Read>(mut reader: R) -> std::io::Result<Scanned<R>> {
+pub(crate) fn scan_header<R: Read>(reader: R) -> std::io::Result<Scanned<R>> {
+    scan(reader, For::Hound)
+}
+
+/// [`scan_header`] for symphonia's WAV reader (the encodings hound refuses), which refuses two
+/// legal layouts hound is normalised around: a `fact` chunk longer than its 4-byte frame count
+/// ("malformed fact chunk") and a `LIST` whose sub-chunks it cannot follow. Symphonia always
+/// gets the normalised header when the walk succeeds: `RIFF`, `WAVE`, the `fmt ` chunks, the
+/// first `fact` chunk cut to its frame count (so ADPCM keeps its exact length), and the `data`
+/// chunk header, then the rest of `reader`. Chunks symphonia would only read as metadata are
+/// left out; the samples are never copied.
+pub(crate) fn scan_header_for_symphonia<R: Read>(reader: R) -> std::io::Result<Scanned<R>> {
+    scan(reader, For::Symphonia)
+}
+
+/// Which reader a normalised header is built for.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum For {
+    /// Only the layouts hound mis-reads are normalised; a `fact` chunk is dropped.
+    Hound,
+    /// Every walkable header is normalised; the first `fact` chunk is kept, 4 bytes long.
+    Symphonia,
+}
+
+fn scan<R: Read>(mut reader: R, target: For) -> std::io::Result<Scanned<R>> {
     let mut head = Vec::with_capacity(64);
     // Read until `head` holds `n` bytes; false when the stream ends first.
     let mut fill = |head: &mut Vec<u8>, n: usize| -> std::io::Result<bool> {
@@ -71,7 +95,9 @@ pub(crate) fn scan_header<R: Read>(mut reader: R) -> std::io::Result<Scanned<R>>
         }
         // Every fmt chunk (hound checks each; the last one before data counts).
         let mut fmts: Vec<std::ops::Range<usize>> = Vec::new();
-        let mut misread = false;
+        // The first fact chunk's frame count (its first 4 bytes), for symphonia.
+        let mut fact: Option<[u8; 4]> = None;
+        let mut misread = target == For::Symphonia;
         loop {
             let at = head.len();
             if !fill(&mut head, at + 8)? {
@@ -86,6 +112,10 @@ pub(crate) fn scan_header<R: Read>(mut reader: R) -> std::io::Result<Scanned<R>>
                 let mut h = b"RIFF\0\0\0\0WAVE".to_vec();
                 for f in fmts {
                     h.extend_from_slice(&head[f]);
+                }
+                if let Some(frames) = fact {
+                    h.extend_from_slice(b"fact\x04\0\0\0");
+                    h.extend_from_slice(&frames);
                 }
                 h.extend_from_slice(&head[at..at + 8]);
                 let riff = (h.len() as u64 - 8 + u64::from(size)).min(u64::from(u32::MAX));
@@ -106,6 +136,9 @@ pub(crate) fn scan_header<R: Read>(mut reader: R) -> std::io::Result<Scanned<R>>
             }
             match &id {
                 b"fmt " => fmts.push(at..at + 8 + body),
+                b"fact" if target == For::Symphonia && fact.is_none() && body >= 4 => {
+                    fact = Some([head[at + 8], head[at + 9], head[at + 10], head[at + 11]]);
+                }
                 b"fact" if size != 4 => misread = true,
                 _ => {}
             }

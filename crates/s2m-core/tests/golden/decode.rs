@@ -454,6 +454,83 @@ fn bad_files_are_audio_errors_naming_the_file() {
     }
 }
 
+/// The chunks of a RIFF/WAVE file, each `(id, body)` (pad bytes dropped).
+fn riff_chunks(b: &[u8]) -> Vec<([u8; 4], Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut at = 12;
+    while at + 8 <= b.len() {
+        let id = [b[at], b[at + 1], b[at + 2], b[at + 3]];
+        let size = u32::from_le_bytes([b[at + 4], b[at + 5], b[at + 6], b[at + 7]]) as usize;
+        out.push((id, b[at + 8..(at + 8 + size).min(b.len())].to_vec()));
+        at += 8 + size + (size & 1);
+    }
+    out
+}
+
+/// A RIFF/WAVE file of these chunks, each padded to an even size (the RIFF size right).
+fn riff(chunks: &[([u8; 4], Vec<u8>)]) -> Vec<u8> {
+    let mut body = b"WAVE".to_vec();
+    for (id, data) in chunks {
+        body.extend_from_slice(id);
+        body.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        body.extend_from_slice(data);
+        if data.len() % 2 == 1 {
+            body.push(0);
+        }
+    }
+    let mut b = b"RIFF".to_vec();
+    b.extend_from_slice(&(body.len() as u32).to_le_bytes());
+    b.extend(body);
+    b
+}
+
+/// The WAV encodings symphonia reads (A-law, µ-law, IMA and MS ADPCM, 64-bit float) in legal
+/// layouts symphonia's own reader refuses — a `fact` chunk longer than 4 bytes ("malformed fact
+/// chunk"), a `LIST` whose odd sub-chunk has no pad byte inside it ("chunk length exceeds
+/// parent") — and with odd padded chunks around `fmt `, decode to exactly the plain file's
+/// samples and length (metric: equality of every sample and of the frame count).
+#[test]
+fn symphonia_wavs_in_every_chunk_layout_decode_as_the_plain_file() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in [
+        "wav_alaw_16k.wav",
+        "wav_mulaw_16k.wav",
+        "wav_ima_adpcm_16k.wav",
+        "wav_ms_adpcm_16k.wav",
+        "wav_f64_16k.wav",
+    ] {
+        let plain = std::fs::read(fixture(name)).expect("fixture");
+        let want = audio::read_audio(&fixture(name), Downmix::Average).expect("plain file");
+        let chunks = riff_chunks(&plain);
+        let (fmt, fact, data) = (chunks[0].clone(), chunks[1].clone(), chunks[2].clone());
+        assert_eq!((&fmt.0, &fact.0, &data.0), (b"fmt ", b"fact", b"data"), "{name}");
+        let long_fact = (*b"fact", [fact.1.clone(), vec![0; 4]].concat());
+        let odd_fact = (*b"fact", [fact.1.clone(), vec![7]].concat());
+        let odd_list = (*b"LIST", b"INFOISFT\x03\0\0\0ab\0".to_vec());
+        let junk = (*b"JUNK", b"abc".to_vec());
+        let layouts: [Vec<([u8; 4], Vec<u8>)>; 5] = [
+            vec![fmt.clone(), long_fact.clone(), data.clone()],
+            vec![fmt.clone(), odd_fact, data.clone()],
+            vec![fmt.clone(), fact.clone(), odd_list.clone(), data.clone()],
+            vec![junk.clone(), fmt.clone(), junk.clone(), fact.clone(), data.clone()],
+            vec![odd_list, fmt.clone(), long_fact, junk, data.clone()],
+        ];
+        for (k, layout) in layouts.iter().enumerate() {
+            let p = dir.path().join(format!("{k}-{name}"));
+            std::fs::write(&p, riff(layout)).unwrap();
+            let got = audio::read_audio(&p, Downmix::Average).unwrap_or_else(|e| panic!("{name} layout {k}: {e}"));
+            assert_eq!(got.sample_rate, want.sample_rate, "{name} layout {k}");
+            assert_eq!(got.samples.len(), want.samples.len(), "{name} layout {k}: frame count");
+            if let Some(i) = (0..got.samples.len()).find(|&i| got.samples[i].to_bits() != want.samples[i].to_bits()) {
+                panic!(
+                    "{name} layout {k}: sample {i} is {} (plain file: {})",
+                    got.samples[i], want.samples[i]
+                );
+            }
+        }
+    }
+}
+
 /// A FLAC whose STREAMINFO claims 2^35 frames: `read_audio` refuses it before decoding, a stream
 /// opens (no limit) and ends with "truncated"; a rate of 0 is refused at open.
 #[test]
