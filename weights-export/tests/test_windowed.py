@@ -328,7 +328,7 @@ def test_evaluate_runs_windowed_on_real_clips(tmp_path):
                       window=40, overlap=12)
     res = R.evaluate(str(TINY), clips, ec, tmp_path, log=lambda s: None)
     wd = json.loads((tmp_path / "metrics.json").read_text())["windowed"]
-    assert (wd["window"], wd["overlap"], wd["crossfade"]) == (40, 12, 11)
+    assert (wd["window"], wd["overlap"], wd["crossfade"]) == (40, 12, 6)  # default crossfade min(15, 12 // 2)
     assert all(r["seams"] >= 1 for r in wd["validation"].values())
     assert set(wd["validation"]) == set(res["validation"])
     assert "Windowed generation of the validation clips" in (tmp_path / "metrics.md").read_text()

@@ -87,8 +87,8 @@ def resolve(max_frames: int, window: int | None = None, overlap: int = DEFAULT_O
 
 def default_crossfade(overlap: int) -> int:
     """The crossfade `s2m generate` uses when none is given (`crates/s2m-cli/src/main.rs`
-    `setup`): DEFAULT_CROSSFADE, capped at overlap - 1."""
-    return min(DEFAULT_CROSSFADE, overlap - 1)
+    `WindowOptions::default_crossfade`): DEFAULT_CROSSFADE, capped at half the overlap."""
+    return min(DEFAULT_CROSSFADE, overlap // 2)
 
 
 def count(w: int, o: int, frames: int) -> int:

@@ -614,7 +614,7 @@ def add_parser(sub) -> None:
                    help="frames each window shares with the previous one")
     e.add_argument("--crossfade-frames", type=int, default=-1,
                    help="frames of crossfade at each seam (default: s2m generate's, "
-                        "min(15, overlap - 1))")
+                        "min(15, overlap // 2))")
     e.set_defaults(fn=_cmd)
 
 
