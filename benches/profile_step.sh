@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Where a guided step's time goes: a perf profile (DWARF call graphs) of the CLI sampling 10 s
 # with the random paper-size model, DDIM-12, CFG 2.5, CPU, attributed to source lines of the
-# denoiser (crates/s2m-core/src/mdm.rs) — each sample goes to the innermost mdm.rs line on its
+# denoiser (crates/s2m-core/src/mdm/) — each sample goes to the innermost mdm/ line on its
 # stack (inlined frames included), so a matmul is charged to the layer line that called it.
 # BENCHMARKS.md "Where a guided step's time goes" reads its output.
 #
@@ -25,7 +25,7 @@ fi
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 mkdir "$work/src"
-cp crates/s2m-core/src/*.rs crates/s2m-core/src/diffusion/*.rs "$work/src/"
+cp -r crates/s2m-core/src/. "$work/src/"
 state="HEAD $(git rev-parse --short HEAD), uncommitted:$(git diff --shortstat || true)"
 CARGO_PROFILE_RELEASE_DEBUG=line-tables-only nice -n 5 cargo build -q --release -p s2m-cli \
     --target-dir target/profile-step
@@ -54,7 +54,7 @@ import collections, sys
 from pathlib import Path
 
 script, src = sys.argv[1], Path(sys.argv[2])
-sources = {p.name: p.read_text().splitlines() for p in src.glob("*.rs")}
+sources = {p.name: p.read_text().splitlines() for p in src.glob("mdm/*.rs")}
 by_line, gemm, outside = collections.Counter(), collections.Counter(), collections.Counter()
 total = 0
 for block in Path(script).read_text().split("\n\n"):
@@ -67,7 +67,8 @@ for block in Path(script).read_text().split("\n\n"):
         continue
     total += 1
     leaf = frames[0][0]
-    key = next((s for _, s in frames if s.startswith("mdm.rs:")), None)
+    # The denoiser's frames: s2m_core::mdm functions, at a line of an mdm/ file.
+    key = next((s for f, s in frames if "s2m_core::mdm::" in f and s.split(":")[0] in sources), None)
     loading = any("::load" in f or "from_weights" in f or "WeightsFile" in f for f, _ in frames)
     if key is None or loading:  # not the denoiser's forward: the innermost s2m function
         fn = next((f for f, _ in frames if "s2m" in f and "{closure" not in f), None)
@@ -77,8 +78,8 @@ for block in Path(script).read_text().split("\n\n"):
     by_line[key] += 1
     gemm[key] += any(w in leaf for w in ("gemm", "matrixmultiply", "sgemm"))
 loop = sum(by_line.values())
-print(f"\n{total} samples; {loop} ({100 * loop / max(total, 1):.1f}%) in the denoiser's forward (mdm.rs)\n")
-print("| mdm.rs line | source | % of denoiser samples | of which in gemm / matrixmultiply (kernels, packing) |")
+print(f"\n{total} samples; {loop} ({100 * loop / max(total, 1):.1f}%) in the denoiser's forward (mdm/)\n")
+print("| mdm/ file:line | source | % of denoiser samples | of which in gemm / matrixmultiply (kernels, packing) |")
 print("|---|---|---:|---:|")
 for key, n in by_line.most_common():
     if n / loop < 0.005:
@@ -86,7 +87,7 @@ for key, n in by_line.most_common():
     f, line = key.split(":")
     text = sources.get(f, [])[int(line) - 1].strip() if int(line) <= len(sources.get(f, [])) else "?"
     text = text.replace("|", "\\|")[:90]
-    print(f"| {line} | `{text}` | {100 * n / loop:.1f}% | {100 * gemm[key] / n:.0f}% |")
+    print(f"| {f}:{line} | `{text}` | {100 * n / loop:.1f}% | {100 * gemm[key] / n:.0f}% |")
 print("\n| outside the denoiser's forward (innermost s2m function) | % of all samples |\n|---|---:|")
 for k, n in outside.most_common(8):
     print(f"| {k} | {100 * n / total:.1f}% |")

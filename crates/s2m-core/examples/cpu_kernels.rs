@@ -8,7 +8,7 @@
 //! ```
 //!
 //! `gemm` times the denoiser's products at the paper config (B = 2, N = 300, so 602 tokens), in
-//! GFLOP/s (median / best of 15 rounds): with the `gemm` crate (`ops::gemm`) on feature-major
+//! GFLOP/s (median / best of 15 rounds): with the `gemm-f32` crate (`ops::gemm`) on feature-major
 //! activations, `Yᵀ = W·Xᵀ`, as the fast forward runs them (the tokens split between rayon
 //! threads); the same crate on token-major ones, `Y = X·Wᵀ`; and matrixmultiply through
 //! ndarray's `dot` (the previous path; its threads follow `MATMUL_NUM_THREADS`, read once per

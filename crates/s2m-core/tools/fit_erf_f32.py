@@ -1,4 +1,4 @@
-"""How the erf constants of `crates/s2m-core/src/ops.rs` (ERF_P, ERF_Q) were fitted.
+"""How the erf constants of `crates/s2m-core/src/ops/simd.rs` (ERF_P, ERF_Q) were fitted.
 
     python fit_erf_f32.py        (numpy + mpmath; prints the f32 constants and the fit errors)
 
