@@ -61,6 +61,9 @@ S2M_REQUIRE_GPU=1 cargo test --workspace -- --include-ignored --skip ten_minutes
 step "HTML preview in headless Chromium (tests/browser)"
 tests/browser/run.sh
 
+step "GLB through the Khronos glTF validator (tests/browser/validate-glb.sh: no errors, warnings, infos or hints)"
+tests/browser/validate-glb.sh
+
 step "benches compile"
 cargo bench --workspace --no-run
 

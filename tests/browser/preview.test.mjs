@@ -2,16 +2,20 @@
 //
 //   node preview.test.mjs PAGE.html [--out DIR]
 //
-// PAGE.html: a page written by `cargo run -p s2m-core --example write_preview -- PAGE.html`
-// (3 s of motion and audio; any preview page of at least 2 s works). --out DIR keeps the
-// screenshots. Chromium: $CHROMIUM, else /usr/bin/chromium (Debian's package) and a few usual
-// paths; launched headless with --autoplay-policy=no-user-gesture-required.
+// PAGE.html: a page written by `cargo run -p s2m-core --example write_preview -- PAGE.html 8`
+// (8 s of motion and audio; any preview page of at least 4 s works: screenshots of a WebGL
+// canvas take up to ~2 s on a loaded machine without a GPU). --out DIR keeps the screenshots.
+// Chromium: $CHROMIUM, else /usr/bin/chromium (Debian's package) and a few usual paths;
+// launched headless with --autoplay-policy=no-user-gesture-required and
+// --enable-unsafe-swiftshader (WebGL on the CPU where there is no GPU).
 //
 // Fails (exit 1) on any console error, page error, or request that is not file: or data:,
-// and unless: play advances the clock; two screenshots 0.6 s apart differ; pause stops the
-// clock and the picture; the slider seeks the motion and the audio to the frame asked for;
-// a mouse drag (orbit) and the wheel (zoom) change the picture; playback stops at the last
-// frame; with audio.play() rejected (autoplay blocked) the figure still moves on the timer.
+// and unless: the page draws with WebGL; the figure occupies the frame (see FIGURE below);
+// play advances the clock; two screenshots 0.6 s apart differ; pause stops the clock and the
+// picture; the slider seeks the motion and the audio to the frame asked for; a mouse drag
+// (orbit) and the wheel (zoom) change the picture; playback stops at the last frame; with
+// audio.play() rejected (autoplay blocked) the figure still moves on the timer; with WebGL
+// unavailable the Canvas 2D fallback draws the figure, occupying the frame, and moves it.
 // Exit 2: bad arguments, or no Chromium.
 
 import fs from "node:fs";
@@ -66,12 +70,12 @@ function noProblems(when) {
 const browser = await chromium.launch({
   executablePath,
   headless: true,
-  args: ["--autoplay-policy=no-user-gesture-required"],
+  args: ["--autoplay-policy=no-user-gesture-required", "--enable-unsafe-swiftshader"],
 });
 const watchdog = setTimeout(() => {
-  console.error("FAIL browser preview test: timed out after 90 s");
+  console.error("FAIL browser preview test: timed out after 150 s");
   process.exit(1);
-}, 90_000);
+}, 150_000);
 let failed = null;
 try {
   const context = await browser.newContext({ viewport: { width: 900, height: 640 } });
@@ -98,6 +102,70 @@ try {
     }, [a.toString("base64"), b.toString("base64")]);
   }
   const MIN_CHANGED = 200; // pixels: a visible change of the figure, not one antialiased edge
+
+  // FIGURE: how much of the canvas the figure covers. A pixel is the figure's when one of its
+  // channels differs from the background (#1e2126) by more than 32 levels: the floor grid
+  // (#343943, at most 29 away) never is, the darkest shading of the figure (ambient only, 32%
+  // of its colours) is. Bounds, for the default view of the 44-joint figure: 3–60% of the
+  // canvas's pixels (a visible figure that is not a close-up of one part), and the figure's
+  // bounding box at least 30% of the canvas's height (framed, not a speck in the distance).
+  const FIGURE = { threshold: 32, minFraction: 0.03, maxFraction: 0.6, minHeight: 0.3 };
+  async function figureStats(png) {
+    return scratch.evaluate(async ([b64, bg, threshold]) => {
+      const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+      const bmp = await createImageBitmap(new Blob([bytes], { type: "image/png" }));
+      const c = new OffscreenCanvas(bmp.width, bmp.height).getContext("2d");
+      c.drawImage(bmp, 0, 0);
+      const d = c.getImageData(0, 0, bmp.width, bmp.height).data;
+      let n = 0, top = Infinity, bottom = -1, left = Infinity, right = -1;
+      for (let y = 0; y < bmp.height; y++) {
+        for (let x = 0; x < bmp.width; x++) {
+          const i = 4 * (y * bmp.width + x);
+          const diff = Math.max(Math.abs(d[i] - bg[0]), Math.abs(d[i + 1] - bg[1]), Math.abs(d[i + 2] - bg[2]));
+          if (diff > threshold) {
+            n++;
+            top = Math.min(top, y); bottom = Math.max(bottom, y);
+            left = Math.min(left, x); right = Math.max(right, x);
+          }
+        }
+      }
+      return { fraction: n / (bmp.width * bmp.height), height: n ? (bottom - top + 1) / bmp.height : 0,
+        width: n ? (right - left + 1) / bmp.width : 0, size: [bmp.width, bmp.height] };
+    }, [png.toString("base64"), [0x1e, 0x21, 0x26], FIGURE.threshold]);
+  }
+  // Intersection over union of two screenshots' figure pixels (same threshold).
+  async function figureOverlap(a, b) {
+    return scratch.evaluate(async ([a, b, bg, threshold]) => {
+      const mask = async (b64) => {
+        const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+        const bmp = await createImageBitmap(new Blob([bytes], { type: "image/png" }));
+        const c = new OffscreenCanvas(bmp.width, bmp.height).getContext("2d");
+        c.drawImage(bmp, 0, 0);
+        const d = c.getImageData(0, 0, bmp.width, bmp.height).data;
+        const m = new Uint8Array(bmp.width * bmp.height);
+        for (let i = 0; i < m.length; i++) {
+          m[i] = Math.max(Math.abs(d[4 * i] - bg[0]), Math.abs(d[4 * i + 1] - bg[1]),
+            Math.abs(d[4 * i + 2] - bg[2])) > threshold ? 1 : 0;
+        }
+        return m;
+      };
+      const [ma, mb] = [await mask(a), await mask(b)];
+      if (ma.length !== mb.length) return 0;
+      let both = 0, either = 0;
+      for (let i = 0; i < ma.length; i++) {
+        both += ma[i] & mb[i];
+        either += ma[i] | mb[i];
+      }
+      return either ? both / either : 0;
+    }, [a.toString("base64"), b.toString("base64"), [0x1e, 0x21, 0x26], FIGURE.threshold]);
+  }
+  async function checkFigure(png, what) {
+    const f = await figureStats(png);
+    const detail = `${(100 * f.fraction).toFixed(1)}% of the ${f.size.join("×")} canvas, ` +
+      `bounding box ${(100 * f.height).toFixed(0)}% of its height and ${(100 * f.width).toFixed(0)}% of its width`;
+    check(f.fraction >= FIGURE.minFraction && f.fraction <= FIGURE.maxFraction && f.height >= FIGURE.minHeight,
+      `${what}: the figure occupies the frame`, detail);
+  }
 
   // ---------------------------------------------------------------- the page, with audio
   const page = await context.newPage();
@@ -128,6 +196,8 @@ try {
 
   let s = await state();
   check(!s.errorShown, "page shows no error message");
+  const renderer = await page.evaluate(() => window.s2mPreview.renderer);
+  check(renderer === "webgl", "the page draws with WebGL", renderer);
   check(s.frames >= 60 && s.fps > 0, "motion parsed", `${s.frames} frames at ${s.fps} fps`);
   check(!s.playing && s.time === 0 && s.frameText === `frame 0 / ${s.frames - 1}`, "starts paused at frame 0", s.frameText);
   await page.waitForFunction(() => document.getElementById("s2m-audio").readyState >= 1, null, { timeout: 5_000 })
@@ -138,6 +208,7 @@ try {
 
   // Play: the clock advances and the picture changes.
   const still = await shot("frame0");
+  await checkFigure(still, "frame 0");
   await page.click("#s2m-play");
   await sleep(700);
   s = await state();
@@ -181,6 +252,7 @@ try {
     check(Math.abs(s.audio.currentTime - f / s.fps) < 0.05, `slider seeks the audio to ${(f / s.fps).toFixed(2)} s`,
       `audio at ${s.audio.currentTime.toFixed(3)} s`);
     seekShots.push(await shot(`frame${f}`));
+    await checkFigure(seekShots[seekShots.length - 1], `frame ${f}`);
   }
   n = await differingPixels(seekShots[0], seekShots[1]);
   check(n >= MIN_CHANGED, "frames 20 and 60 look different", `${n} pixels differ`);
@@ -242,6 +314,31 @@ try {
     `t = ${fb.time.toFixed(3)} s, ${fb.text}`);
   n = await differingPixels(before, after);
   check(n >= MIN_CHANGED, "with audio refused the figure still moves", `${n} pixels differ`);
+
+  // ------------------------------------------- no WebGL: the Canvas 2D fallback draws it
+  const plain = await context.newPage();
+  watch(plain, "no-WebGL page");
+  await plain.addInitScript(() => {
+    const getContext = HTMLCanvasElement.prototype.getContext;
+    HTMLCanvasElement.prototype.getContext = function (type, ...rest) {
+      return /webgl/i.test(type) ? null : getContext.call(this, type, ...rest);
+    };
+  });
+  await plain.goto(pageUrl, { waitUntil: "load" });
+  await plain.waitForFunction(() => window.s2mPreview?.ready, null, { timeout: 10_000 });
+  const r2 = await plain.evaluate(() => window.s2mPreview.renderer);
+  check(r2 === "canvas2d", "without WebGL the page falls back to Canvas 2D", r2);
+  await plain.evaluate(() => window.s2mPreview.seek(20 / window.s2mPreview.fps));
+  const flat20 = await plain.locator("#s2m-canvas").screenshot();
+  if (outDir) fs.writeFileSync(path.join(outDir, `${String(++shots).padStart(2, "0")}-canvas2d-frame20.png`), flat20);
+  await checkFigure(flat20, "Canvas 2D, frame 20");
+  const iou = await figureOverlap(seekShots[0], flat20);
+  check(iou >= 0.85, "Canvas 2D draws the same figure as WebGL",
+    `figure pixels at frame 20 overlap ${(100 * iou).toFixed(1)}% (intersection over union)`);
+  await plain.evaluate(() => window.s2mPreview.seek(60 / window.s2mPreview.fps));
+  const flat60 = await plain.locator("#s2m-canvas").screenshot();
+  n = await differingPixels(flat20, flat60);
+  check(n >= MIN_CHANGED, "Canvas 2D: frames 20 and 60 look different", `${n} pixels differ`);
   noProblems("at the end");
 } catch (e) {
   failed = e;

@@ -3,9 +3,9 @@
 #
 #   tests/browser/run.sh [PAGE.html]
 #
-# Without PAGE.html it writes one first (cargo run -p s2m-core --example write_preview).
-# Installs playwright-core (package-lock.json) into tests/browser/node_modules when it is not
-# there yet. Needs node >= 20, npm and Chromium ($CHROMIUM, or chromium on PATH).
+# Without PAGE.html it writes one first (cargo run -p s2m-core --example write_preview, 8 s).
+# Installs playwright-core and gltf-validator (package-lock.json) into tests/browser/node_modules
+# when they are not there yet. Needs node >= 20, npm and Chromium ($CHROMIUM, or chromium on PATH).
 # Exit status: 0 passed, 1 a check failed, 2 something is missing.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
@@ -45,17 +45,12 @@ else
   tmp="$(mktemp -d)"
   trap 'rm -rf "$tmp"' EXIT
   page="$tmp/preview.html"
-  (cd "$root" && cargo run -q -p s2m-core --example write_preview -- "$page" >/dev/null)
+  (cd "$root" && cargo run -q -p s2m-core --example write_preview -- "$page" 8 >/dev/null)
 fi
 
-# playwright-core at the locked version, installed once.
-wanted="$(cd "$here" && node -p 'require("./package-lock.json").packages["node_modules/playwright-core"].version')"
-have="$(cd "$here" && node -p 'require("./node_modules/playwright-core/package.json").version' 2>/dev/null || true)"
-if [ "$have" != "$wanted" ]; then
-  (cd "$here" && npm ci --no-audit --no-fund --loglevel=error) || {
-    echo "tests/browser: npm ci failed (needs the npm registry once, to fetch playwright-core $wanted)" >&2
-    exit 2
-  }
-fi
+# The locked packages (playwright-core, gltf-validator), installed once.
+# shellcheck source=deps.sh
+. "$here/deps.sh"
+ensure_node_modules "$here" || exit 2
 
 CHROMIUM="$chromium" node "$here/preview.test.mjs" "$page" ${S2M_BROWSER_SHOTS:+--out "$S2M_BROWSER_SHOTS"}

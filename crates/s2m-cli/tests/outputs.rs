@@ -183,6 +183,30 @@ fn every_output_format_in_one_run_is_written_and_reads_back() {
     assert_eq!(&glb[..4], b"glTF");
     assert_eq!(u32::from_le_bytes(glb[4..8].try_into().unwrap()), 2);
     assert_eq!(u32::from_le_bytes(glb[8..12].try_into().unwrap()) as usize, glb.len());
+    // ... holding a figure a viewer draws: a scene root with a triangle mesh skinned to the 44
+    // joints (one joint per vertex), a material, and one rotation channel per joint.
+    let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    let gltf: serde_json::Value = serde_json::from_slice(&glb[20..20 + json_len]).unwrap();
+    let body = gltf["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|n| n.get("mesh").is_some())
+        .expect("a node with the mesh");
+    assert_eq!(gltf["nodes"][body]["skin"], 0);
+    assert!(gltf["scenes"][0]["nodes"].as_array().unwrap().contains(&body.into()));
+    assert_eq!(gltf["skins"][0]["joints"].as_array().unwrap().len(), 44);
+    let prim = &gltf["meshes"][0]["primitives"][0];
+    for attr in ["POSITION", "NORMAL", "JOINTS_0", "WEIGHTS_0"] {
+        assert!(prim["attributes"][attr].is_u64(), "{attr}");
+    }
+    let vertices = gltf["accessors"][prim["attributes"]["POSITION"].as_u64().unwrap() as usize]["count"]
+        .as_u64()
+        .unwrap();
+    assert!(vertices > 1000, "{vertices} vertices");
+    assert_eq!(prim["material"], 0);
+    assert_eq!(gltf["materials"].as_array().map(Vec::len), Some(1));
+    assert_eq!(gltf["animations"][0]["channels"].as_array().map(Vec::len), Some(44));
     // .json: the documented schema.
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(d("m.json")).unwrap()).unwrap();
     assert_eq!(json["format"], "s2m-motion");
@@ -193,6 +217,12 @@ fn every_output_format_in_one_run_is_written_and_reads_back() {
     let html = std::fs::read_to_string(d("m.html")).unwrap();
     assert!(html.contains("data:audio/wav;base64,"));
     assert!(!html.contains("https://") && !html.contains("http://"));
+    // ... and the same figure as the GLB: as many vertices, in a script of its own.
+    let open = "<script type=\"application/json\" id=\"s2m-body\">";
+    let start = html.find(open).expect("the figure's script") + open.len();
+    let end = start + html[start..].find("</script>").unwrap();
+    let figure: serde_json::Value = serde_json::from_str(&html[start..end]).unwrap();
+    assert_eq!(figure["joints"].as_array().map(|j| j.len() as u64), Some(vertices));
 }
 
 /// `.html` decodes the audio once: the generator reads the samples the page embeds, so the

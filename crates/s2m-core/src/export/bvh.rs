@@ -13,8 +13,9 @@
 //! - `MOTION`: `Frames: T`, `Frame Time: 1/fps`, one line per frame, the channels in
 //!   hierarchy order. Rotations are degrees; a joint's rotation is `R = Rz(z) · Rx(x) · Ry(y)`
 //!   — BVH applies channels in the order listed — obtained axis-angle → quaternion → ZXY Euler
-//!   in f64 (`x ∈ [-90°, 90°]`; at gimbal lock `y = 0`). Hands include SMPL-X's mean hand when
-//!   the skeleton has it. Values have 6 decimals (µm, 1e-6°).
+//!   in f64 (`x ∈ [-90°, 90°]`; at gimbal lock `y = 0`). Hands include the skeleton's hand
+//!   rest pose (our relaxed hand, or SMPL-X's mean hand from a model file). Values have 6
+//!   decimals (µm, 1e-6°).
 
 use std::io::Write;
 
@@ -201,7 +202,7 @@ mod tests {
     }
 
     /// Writes, parses back and compares every joint's rotation matrix with the source
-    /// axis-angle's (plus the mean hand when the skeleton has one). Returns the worst entry
+    /// axis-angle's (plus the skeleton's hand rest pose). Returns the worst entry
     /// difference, its frame and joint.
     fn round_trip(motion: &ndarray::Array2<f32>, sk: &Skeleton) -> (f64, usize, String) {
         let mut bytes = Vec::new();

@@ -1,12 +1,15 @@
 //! A self-contained HTML preview of one motion: a single file that plays the speech and draws
-//! the skeleton in 3D, for looking at a result in any browser without installing anything.
+//! the figure in 3D, for looking at a result in any browser without installing anything.
 //!
 //! The page needs no network at all: the motion JSON (the `"s2m-motion"` v1 schema of
 //! [`super::json`], e.g. from [`super::json::to_json_string`]) sits in a
-//! `<script type="application/json">`, the audio is a 16-bit PCM WAV `data:` URI, and the
-//! drawing code (`html/preview.js`, plain JavaScript on a Canvas 2D with its own perspective
-//! projection) and style (`html/preview.css`) are compiled in with `include_str!`. A
-//! Content-Security-Policy `<meta>` forbids loading anything else.
+//! `<script type="application/json">`, the figure ([`BodyMesh::build`] on the JSON's skeleton:
+//! the same one the GLB holds) in another, the audio is a 16-bit PCM WAV `data:` URI, and the
+//! drawing code (`html/preview.js`: plain JavaScript that skins the figure on the CPU and draws
+//! it shaded with WebGL — depth-tested, two directional lights — or, where WebGL is not
+//! available, with Canvas 2D triangles sorted back to front) and style (`html/preview.css`) are
+//! compiled in with `include_str!`. A Content-Security-Policy `<meta>` forbids loading
+//! anything else.
 //!
 //! In the page: play, pause, a scrub slider (frame number and time shown), orbit by dragging,
 //! zoom with the wheel, double-click to reset the view, space to play or pause. Playback is
@@ -21,6 +24,7 @@ use serde::Deserialize;
 
 use super::io_err;
 use super::json::{FORMAT, VERSION};
+use super::mesh::BodyMesh;
 use crate::audio::SAMPLE_RATE;
 use crate::error::{Error, Result};
 
@@ -71,7 +75,8 @@ struct MotionSchema {
     quaternions: Vec<Vec<f64>>,
 }
 
-fn check_motion(motion_json: &str) -> Result<()> {
+/// Checks the motion JSON against the schema; returns it parsed.
+fn check_motion(motion_json: &str) -> Result<MotionSchema> {
     let bad = |msg: String| Error::InvalidArgument(format!("motion JSON: {msg}"));
     let m: MotionSchema = serde_json::from_str(motion_json).map_err(|e| bad(e.to_string()))?;
     if m.format != FORMAT || m.version != VERSION {
@@ -120,19 +125,40 @@ fn check_motion(motion_json: &str) -> Result<()> {
             4 * joints
         )));
     }
-    Ok(())
+    Ok(m)
+}
+
+/// The figure of the motion's skeleton as the page's `s2m-body` JSON: `positions` and
+/// `normals` (3 numbers per vertex, rest pose, metres; rounded to 0.1 mm and 0.001), `colors`
+/// (3 sRGB bytes per vertex), `joints` (the joint each vertex follows) and `indices` (3 per
+/// triangle, counter-clockwise seen from outside). Numbers only, so no `<` can occur.
+fn body_json(m: &MotionSchema) -> String {
+    let parents: Vec<Option<usize>> = m.parents.iter().map(|&p| usize::try_from(p).ok()).collect();
+    let offsets: Vec<[f32; 3]> = m.offsets.iter().map(|o| o.map(|x| x as f32)).collect();
+    let mesh = BodyMesh::build(&m.joints, &parents, &offsets);
+    let round = |x: f32, scale: f64| (f64::from(x) * scale).round() / scale;
+    let flat = |v: &[[f32; 3]], scale: f64| -> Vec<f64> { v.iter().flatten().map(|&x| round(x, scale)).collect() };
+    serde_json::json!({
+        "positions": flat(&mesh.positions, 1e4),
+        "normals": flat(&mesh.normals, 1e3),
+        "colors": mesh.colors.iter().flatten().collect::<Vec<_>>(),
+        "joints": mesh.joints,
+        "indices": mesh.indices,
+    })
+    .to_string()
 }
 
 /// Everything the template's placeholders stand for, computed once.
 struct Parts {
     title: String,
     motion_json: String,
+    body_json: String,
     audio_src: String,
 }
 
 impl Parts {
     fn new(motion_json: &str, audio_16k: &[f32], title: &str) -> Result<Self> {
-        check_motion(motion_json)?;
+        let schema = check_motion(motion_json)?;
         if audio_16k.len() > MAX_PAGE_AUDIO_SAMPLES {
             return Err(Error::InvalidArgument(format!(
                 "audio of {} samples is longer than a preview page embeds ({MAX_PAGE_AUDIO_SAMPLES})",
@@ -153,12 +179,13 @@ impl Parts {
         Ok(Self {
             title: escape_html(title),
             motion_json: escape_script_json(motion_json),
+            body_json: body_json(&schema),
             audio_src,
         })
     }
 
     fn len(&self) -> usize {
-        2 * self.title.len() + self.motion_json.len() + self.audio_src.len()
+        2 * self.title.len() + self.motion_json.len() + self.body_json.len() + self.audio_src.len()
     }
 
     /// The template with each `{{NAME}}` replaced, in one pass: inserted text is never
@@ -174,6 +201,7 @@ impl Parts {
                 "CSS" => CSS,
                 "JS" => JS,
                 "MOTION_JSON" => self.motion_json.as_str(),
+                "BODY_JSON" => self.body_json.as_str(),
                 "AUDIO_SRC" => self.audio_src.as_str(),
                 _ => &rest[start..start + len + 2], // not ours: kept as it is
             };
@@ -445,6 +473,69 @@ mod tests {
         let e = write_html_page(&mut Broken, &json, &audio, "w").unwrap_err();
         assert!(matches!(e, Error::Io { .. }), "{e}");
         assert!(e.to_string().contains("disk full"), "{e}");
+    }
+
+    #[test]
+    fn page_embeds_the_figure_of_its_skeleton() {
+        let m = crate::export::tests::motion(3, 9, 0.2);
+        let sk = crate::export::Skeleton::default_smplx_like();
+        let json = crate::export::json::to_json_string(m.view(), 30, &sk).unwrap();
+        let page = html_page(&json, &[], "figure").unwrap();
+        let body: serde_json::Value = serde_json::from_str(between(
+            &page,
+            "<script type=\"application/json\" id=\"s2m-body\">",
+            "</script>",
+        ))
+        .unwrap();
+        let want = BodyMesh::for_skeleton(&sk);
+        let len = |k: &str| body[k].as_array().map(Vec::len);
+        let nv = want.vertex_count();
+        assert_eq!(
+            [
+                len("positions"),
+                len("normals"),
+                len("colors"),
+                len("joints"),
+                len("indices")
+            ],
+            [
+                Some(3 * nv),
+                Some(3 * nv),
+                Some(3 * nv),
+                Some(nv),
+                Some(want.indices.len())
+            ]
+        );
+        // Positions to 0.1 mm, the rest as they are.
+        for (got, want) in body["positions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(want.positions.iter().flatten())
+        {
+            assert!((got.as_f64().unwrap() - f64::from(*want)).abs() <= 0.5e-4 + 1e-9);
+        }
+        assert_eq!(body["indices"], serde_json::json!(want.indices));
+        assert_eq!(body["joints"], serde_json::json!(want.joints));
+    }
+
+    /// With `S2M_EXPORT_SAMPLES_DIR` set, writes `rest.html` (the default skeleton at rest:
+    /// zero motion, so the relaxed hands) and `sway.html` there, for looking at by hand.
+    #[test]
+    fn sample_pages() {
+        let Some(dir) = std::env::var_os("S2M_EXPORT_SAMPLES_DIR").map(std::path::PathBuf::from) else {
+            return;
+        };
+        let sk = crate::export::Skeleton::default_smplx_like();
+        let frames = 90;
+        let sway = ndarray::Array2::from_shape_fn((frames, crate::export::MOTION_DIM), |(f, c)| {
+            0.3 * (2.0 * std::f32::consts::PI * f as f32 / 30.0 + 0.37 * c as f32).sin()
+        });
+        for (name, m) in [("rest", ndarray::Array2::zeros((frames, 129))), ("sway", sway)] {
+            let json = crate::export::json::to_json_string(m.view(), 30, &sk).unwrap();
+            let page = html_page(&json, &tone(16_000 * frames / 30), name).unwrap();
+            std::fs::write(dir.join(format!("{name}.html")), page).unwrap();
+        }
     }
 
     #[test]

@@ -27,8 +27,8 @@
 //!   quaternion `x, y, z, w` (three.js's and glTF's order) — the joint's LOCAL rotation
 //!   relative to its parent; the root's is always the identity `0, 0, 0, 1`. Consecutive frames
 //!   of one joint are sign-continuous (dot ≥ 0), so componentwise lerp + normalise works.
-//!   Hands include SMPL-X's mean hand when the skeleton came from a SMPL-X model file, and are
-//!   relative to it otherwise (see `export`'s module docs).
+//!   Hands include the skeleton's hand rest pose: our relaxed hand by default, SMPL-X's mean
+//!   hand when the skeleton came from a SMPL-X model file (see `export`'s module docs).
 //!
 //! Numbers are f32 printed in their shortest round-tripping form.
 
@@ -177,7 +177,8 @@ mod tests {
             assert_eq!(row.len(), 44 * 4);
             assert_eq!(row[..4], [0.0, 0.0, 0.0, 1.0], "root identity");
             for k in 1..44 {
-                let aa = |c: usize| f64::from(m[[f, 3 * (k - 1) + c]]);
+                // The predicted axis-angle plus the hand rest pose (the relaxed hand here).
+                let aa = |c: usize| f64::from(m[[f, 3 * (k - 1) + c]]) + f64::from(sk.mean_of(k)[c]);
                 let want = DQuat::from_scaled_axis(DVec3::new(aa(0), aa(1), aa(2))).to_array();
                 let got = &row[4 * k..4 * k + 4];
                 let diff = |s: f64| (0..4).map(|i| (got[i] - s * want[i]).abs()).fold(0.0, f64::max);

@@ -8,26 +8,30 @@
 //! |---|---|---|---|
 //! | [`Format::Npy`] | `.npy` | the motion as it is, `[T, 129]` `<f4` | relative to SMPL-X's mean |
 //! | [`Format::Npz`] | `.npz` | BEAT2/SMPL-X parameters: `poses [T, 165]` & co ([`npz`]) | relative (SMPL-X adds the mean) |
-//! | [`Format::Bvh`] | `.bvh` | 44-joint skeleton, ZXY Euler degrees, metres ([`bvh`]) | mean added when known |
-//! | [`Format::Glb`] | `.glb` | glTF 2.0 binary: nodes, skin, one animation ([`gltf`]) | mean added when known |
-//! | [`Format::Json`] | `.json` | `"s2m-motion"` v1: skeleton + xyzw quaternions ([`json`]) | mean added when known |
+//! | [`Format::Bvh`] | `.bvh` | 44-joint skeleton, ZXY Euler degrees, metres ([`bvh`]) | rest pose added |
+//! | [`Format::Glb`] | `.glb` | glTF 2.0 binary: a skinned figure, its skeleton, one animation ([`gltf`]) | rest pose added |
+//! | [`Format::Json`] | `.json` | `"s2m-motion"` v1: skeleton + xyzw quaternions ([`json`]) | rest pose added |
 //!
-//! The rig formats (BVH, glTF, JSON) use a [`Skeleton`]: the SMPL-X pelvis (root, kept at
-//! rest) plus the 43 predicted joints. [`Skeleton::default_smplx_like`] has offsets of our own
-//! making; [`Skeleton::from_smplx_model`] reads the exact ones and SMPL-X's mean hand from a
-//! user-supplied model file. Predicted hand rotations are relative to that mean hand (SPEC §6),
-//! so without the model file the rig formats show hands relative to it (a flatter hand than
-//! SMPL-X would draw); with it they write `predicted + mean` for the 90 hand values, exactly as
-//! SMPL-X forms its full pose. `.npy` and `.npz` are always the raw predicted values: tools
-//! reading them apply SMPL-X with `flat_hand_mean=False`, as for BEAT2.
+//! The rig formats (BVH, glTF, JSON, and the HTML preview built on JSON) use a [`Skeleton`]:
+//! the SMPL-X pelvis (root, kept at rest) plus the 43 predicted joints.
+//! [`Skeleton::default_smplx_like`] has offsets of our own making and our relaxed hand
+//! ([`hand_pose`]) as the hand rest pose; [`Skeleton::from_smplx_model`] reads the exact offsets
+//! and SMPL-X's mean hand from a user-supplied model file. Predicted hand rotations are
+//! relative to a mean hand (SPEC §6), so the rig formats write `predicted + rest` for the 90
+//! hand values ([`Skeleton::hand_mean`]), as SMPL-X forms its full pose: with the model file
+//! exactly SMPL-X's hands, without it natural hands of our own. `.npy` and `.npz` are always the
+//! raw predicted values: tools reading them apply SMPL-X with `flat_hand_mean=False`, as for
+//! BEAT2. The GLB and the HTML preview draw the same simple figure ([`mesh`]).
 //!
 //! Every file goes through [`write_atomic`]: written to a temporary file beside it, synced,
 //! renamed — whole or not at all.
 
 pub mod bvh;
 pub mod gltf;
+pub mod hand_pose;
 pub mod html;
 pub mod json;
+pub mod mesh;
 pub mod npy;
 pub mod npz;
 pub mod rotation;
@@ -154,7 +158,8 @@ pub fn check_motion(motion: ArrayView2<'_, f32>, fps: u32) -> Result<()> {
 
 /// Local rotation of every skeleton joint in every frame, frame-major (`[t * 44 + k]`): the
 /// root the identity, joint `k ≥ 1` the axis-angle of motion group `k − 1` plus the skeleton's
-/// mean hand for the hand joints. The caller has checked the motion and the skeleton.
+/// hand rest pose ([`Skeleton::hand_mean`]) for the hand joints. The caller has checked the
+/// motion and the skeleton.
 pub(crate) fn local_rotations(motion: ArrayView2<'_, f32>, skeleton: &Skeleton) -> Vec<DQuat> {
     let n = skeleton.len();
     let means: Vec<[f32; 3]> = (0..n).map(|k| skeleton.mean_of(k)).collect();

@@ -5,7 +5,8 @@
 //!
 //! Space: metres, Y up, the figure facing +Z, its left side at +X — SMPL-X's own frame. The
 //! rest pose is SMPL-X's T-pose (arms along ±X, palms down, fingers along ±X, thumbs toward +Z),
-//! so a joint's rest rotation is the identity and its local rotation is the predicted one.
+//! so a joint's rest rotation is the identity and its local rotation is the predicted one — plus,
+//! for the 30 finger joints, the skeleton's hand rest pose ([`Skeleton::hand_mean`]).
 
 use std::io::{Read, Seek};
 use std::path::Path;
@@ -14,6 +15,7 @@ use ndarray::ArrayD;
 use ndarray_npy::{ReadNpyError, ReadNpyExt, ReadableElement};
 
 use super::MOTION_JOINTS;
+use super::hand_pose::{FIRST_HAND_JOINT, HAND_JOINTS, relaxed_hand};
 use crate::error::{Error, Result};
 
 /// Joints of the exported skeleton: the pelvis and the 43 predicted joints.
@@ -32,9 +34,6 @@ pub const SMPLX_PARENTS: [i8; 55] = [
     -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 15, 15, 15, 20, 25, 26, 20, 28, 29, 20,
     31, 32, 20, 34, 35, 20, 37, 38, 21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49, 50, 21, 52, 53,
 ];
-
-/// SMPL-X joints with a hand mean (`hands_meanl` then `hands_meanr`, 3 values each).
-const FIRST_HAND_JOINT: usize = 25;
 
 /// Joint names, in skeleton order (SMPL-X's names; the finger order is SMPL-X's).
 const NAMES: [&str; SKELETON_JOINTS] = [
@@ -102,27 +101,34 @@ pub struct Skeleton {
     pub offsets: Vec<[f32; 3]>,
     /// The SMPL-X joint index of each joint (`[0, 3, 6, 9, …, 54]`).
     pub smplx: Vec<usize>,
-    /// SMPL-X's mean hand pose (`hands_meanl` then `hands_meanr`, axis-angle radians, joints
-    /// 25–54 × 3), when read from a model file. The rig exporters then write `predicted + mean`
-    /// for the hand joints, as SMPL-X forms its full pose with `flat_hand_mean=False` (SPEC §6:
-    /// predicted hands are relative to the mean). `None`: hands are written as predicted,
-    /// i.e. relative to the mean hand, which is not available without the licensed model.
+    /// The hand rest pose the predicted finger rotations are relative to (axis-angle radians of
+    /// SMPL-X joints 25–54 × 3, `hands_meanl` then `hands_meanr`). The rig exporters write
+    /// `predicted + hand_mean` for the hand joints, as SMPL-X forms its full pose with
+    /// `flat_hand_mean=False` (SPEC §6: predicted hands are relative to the mean).
+    /// [`Skeleton::default_smplx_like`] has our relaxed hand ([`super::hand_pose`]);
+    /// [`Skeleton::from_smplx_model`] SMPL-X's own mean hand from the model file. `None`: hands
+    /// are written as predicted (flat where the prediction equals the mean).
     pub hand_mean: Option<[f32; 90]>,
 }
 
 impl Skeleton {
-    /// The default skeleton: SMPL-X's structure with offsets of our own making.
+    /// The default skeleton: SMPL-X's structure with offsets of our own making and our relaxed
+    /// hand ([`super::hand_pose::relaxed_hand`]) as the hand rest pose.
     ///
     /// The offsets are NOT SMPL-X's (its model is licensed and not redistributable); they are
     /// plausible adult proportions (about 1.73 m tall, arm span ≈ height, upper arm 0.26 m,
     /// forearm 0.25 m, hand ≈ 0.19 m wrist to middle fingertip) written from general
-    /// anthropometric tables and rounded to centimetres or millimetres. Use
-    /// [`Skeleton::from_smplx_model`] for the exact SMPL-X rest pose and mean hand.
+    /// anthropometric tables and rounded to centimetres or millimetres. Heights above the
+    /// floor: pelvis 0.95 m, spine joints 1.05 / 1.17 / 1.29 m, the collars at the neck's base
+    /// (1.405 m, 2.5 cm either side of the midline, where the collarbones meet the breastbone),
+    /// shoulders 1.40 m and 0.18 m out, neck 1.45 m, head joint 1.54 m (the top of the head
+    /// about 1.73 m). Use [`Skeleton::from_smplx_model`] for the exact SMPL-X rest pose and
+    /// mean hand.
     pub fn default_smplx_like() -> Self {
         // Left-side offsets (parent → joint), metres; the right side mirrors X.
         let left: [(&str, [f32; 3]); 19] = [
-            ("collar", [0.075, 0.115, -0.005]),
-            ("shoulder", [0.115, 0.035, -0.015]),
+            ("collar", [0.025, 0.115, -0.01]),
+            ("shoulder", [0.155, -0.005, -0.01]),
             ("elbow", [0.26, -0.01, -0.01]),
             ("wrist", [0.25, 0.005, -0.005]),
             ("index1", [0.095, -0.005, 0.025]),
@@ -150,10 +156,10 @@ impl Skeleton {
             let found = match name {
                 "pelvis" => Some([0.0, 0.95, 0.0]),
                 "spine1" => Some([0.0, 0.1, -0.01]),
-                "spine2" => Some([0.0, 0.13, 0.005]),
-                "spine3" => Some([0.0, 0.055, 0.005]),
-                "neck" => Some([0.0, 0.21, -0.025]),
-                "head" => Some([0.0, 0.09, 0.045]),
+                "spine2" => Some([0.0, 0.12, 0.0]),
+                "spine3" => Some([0.0, 0.12, 0.01]),
+                "neck" => Some([0.0, 0.16, -0.02]),
+                "head" => Some([0.0, 0.09, 0.03]),
                 _ => match (name.strip_prefix("left_"), name.strip_prefix("right_")) {
                     (Some(n), _) => side(n, false),
                     (_, Some(n)) => side(n, true),
@@ -165,6 +171,7 @@ impl Skeleton {
         };
         let mut sk = Self::structure();
         sk.offsets = sk.names.iter().map(|n| offset(n)).collect();
+        sk.hand_mean = Some(relaxed_hand());
         sk
     }
 
@@ -193,7 +200,8 @@ impl Skeleton {
     ///
     /// Reads `v_template` `[V, 3]`, `J_regressor` `[55, V]` (dense, f32 or f64), `kintree_table`
     /// `[2, 55]` (any integer type; it must be SMPL-X's tree) and, when present, `hands_meanl`
-    /// and `hands_meanr` `[45]`. Rest joints are `J_regressor @ v_template` (in f64); each
+    /// and `hands_meanr` `[45]` (without them the hand rest pose is our relaxed hand, as for
+    /// [`Skeleton::default_smplx_like`]). Rest joints are `J_regressor @ v_template` (in f64); each
     /// offset is joint − parent joint, the root's is the pelvis joint itself. Other entries
     /// (`shapedirs`, `posedirs`, …) are not read.
     ///
@@ -253,7 +261,7 @@ impl Skeleton {
             read_floats(&mut zip, path, "hands_meanl")?,
             read_floats(&mut zip, path, "hands_meanr")?,
         ) {
-            (None, None) => None,
+            (None, None) => Some(relaxed_hand()),
             (Some((sl, l)), Some((sr, r))) => {
                 if sl[..] != [45] || sr[..] != [45] {
                     return Err(bad(format!(
@@ -343,11 +351,11 @@ impl Skeleton {
         pos
     }
 
-    /// The mean-hand axis-angle of skeleton joint `k` (zero for non-hand joints or without a
-    /// model file's mean).
+    /// The hand rest pose's axis-angle of skeleton joint `k` (zero for non-hand joints or
+    /// without a [`Skeleton::hand_mean`]).
     pub(crate) fn mean_of(&self, k: usize) -> [f32; 3] {
         match (&self.hand_mean, self.smplx.get(k)) {
-            (Some(mean), Some(&j)) if (FIRST_HAND_JOINT..FIRST_HAND_JOINT + 30).contains(&j) => {
+            (Some(mean), Some(&j)) if (FIRST_HAND_JOINT..FIRST_HAND_JOINT + HAND_JOINTS).contains(&j) => {
                 let i = 3 * (j - FIRST_HAND_JOINT);
                 [mean[i], mean[i + 1], mean[i + 2]]
             }
@@ -589,6 +597,17 @@ mod tests {
         assert!(at("left_thumb3")[2] > at("left_wrist")[2]);
         let span = at("left_middle3")[0] - at("right_middle3")[0];
         assert!((1.5..1.8).contains(&span), "span to the middle3 joints {span}");
+        // The collars start at the neck's base, near the midline, not at mid-chest.
+        for side in ["left", "right"] {
+            let collar = at(&format!("{side}_collar"));
+            assert!(
+                (at("neck")[1] - collar[1]).abs() < 0.06
+                    && collar[1] > at("spine3")[1] + 0.08
+                    && collar[0].abs() < 0.05,
+                "{side} collar at {collar:?}"
+            );
+        }
+        assert_eq!(sk.hand_mean, Some(relaxed_hand()), "the relaxed hand by default");
     }
 
     /// SMPL-X-shaped arrays of the synthetic model file: v_template, J_regressor (joint j
@@ -681,7 +700,8 @@ mod tests {
         npz.add_array("kintree_table", &tree).expect("add");
         npz.finish().expect("finish");
         let sk = Skeleton::from_smplx_model(&path).expect("load");
-        assert!(sk.hand_mean.is_none());
+        // No mean hand in the file: our relaxed hand, as for the default skeleton.
+        assert_eq!(sk.hand_mean, Some(relaxed_hand()));
         sk.validate().expect("valid");
     }
 

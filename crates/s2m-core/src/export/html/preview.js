@@ -1,10 +1,13 @@
-// s2m motion preview: forward kinematics and a Canvas 2D perspective drawing of the skeleton,
-// clocked by the <audio> element so motion and speech stay in sync.
+// s2m motion preview: forward kinematics, the figure skinned to the joints and drawn shaded in
+// perspective (WebGL; Canvas 2D where WebGL is unavailable), clocked by the <audio> element so
+// motion and speech stay in sync.
 //
-// Inputs (both embedded in the page by export/html.rs, nothing is fetched):
+// Inputs (all embedded in the page by export/html.rs, nothing is fetched):
 // - <script type="application/json" id="s2m-motion">: the "s2m-motion" v1 JSON (fps, frames,
 //   joints, parents with parent index < child index, offsets in metres with Y up, and per frame
 //   44 local rotations as x, y, z, w quaternions: child world = parent world * local).
+// - <script type="application/json" id="s2m-body">: the figure (export/mesh.rs): rest-pose
+//   positions, normals, sRGB colours, the joint each vertex follows, triangle indices.
 // - <audio id="s2m-audio">: the speech as a WAV data: URI (no src when there is no audio).
 //
 // Clock: while playing and the audio is advancing, time = audio.currentTime (extrapolated with
@@ -12,12 +15,12 @@
 // output device, audio shorter than the motion) time runs on performance.now() alone, so the
 // figure moves anyway. The slider seeks both.
 //
-// window.s2mPreview exposes the state for tests (time, frame, playing, clockSource, camera).
+// window.s2mPreview exposes the state for tests (time, frame, playing, clockSource, camera,
+// renderer: "webgl" or "canvas2d").
 "use strict";
 (function () {
   const $ = (id) => document.getElementById(id);
   const canvas = $("s2m-canvas");
-  const ctx = canvas.getContext("2d");
   const audio = $("s2m-audio");
   const slider = $("s2m-slider");
 
@@ -66,12 +69,36 @@
     }
   });
 
-  // Drawing style per joint (the bone from its parent to it): finger bones thin, left blue,
-  // right orange, the spine grey.
-  const isFinger = m.joints.map((n) => /index|middle|pinky|ring|thumb/.test(n));
-  const color = m.joints.map((n) =>
-    n.startsWith("left") ? "#5fa8ff" : n.startsWith("right") ? "#ff9f4a" : "#c8ccd4");
-  const headJoint = m.joints.indexOf("head");
+  // ---------------------------------------------------------------- the figure
+  // s2m-body (export/mesh.rs, the figure the GLB holds): rest-pose vertices in metres, each
+  // following one joint rigidly; triangles counter-clockwise seen from outside.
+  let body;
+  try {
+    body = JSON.parse($("s2m-body").textContent);
+  } catch (err) {
+    fail("figure JSON does not parse: " + err.message);
+    return;
+  }
+  const V = Array.isArray(body.joints) ? body.joints.length : 0;
+  const badBody =
+    !(V > 0) ? "the figure has no vertices" :
+    !Array.isArray(body.positions) || body.positions.length !== 3 * V ||
+    !Array.isArray(body.normals) || body.normals.length !== 3 * V ||
+    !Array.isArray(body.colors) || body.colors.length !== 3 * V ? "figure arrays disagree" :
+    body.joints.some((j) => !(j >= 0 && j < J)) ? "a figure vertex follows no joint" :
+    !Array.isArray(body.indices) || body.indices.length % 3 !== 0 ||
+    body.indices.some((i) => !(i >= 0 && i < V)) ? "figure triangles are not vertex triples" :
+    "";
+  if (badBody) {
+    fail(badBody);
+    return;
+  }
+  const restPos = new Float32Array(body.positions);
+  const restNrm = new Float32Array(body.normals);
+  const vJoint = new Uint16Array(body.joints);
+  const vColor = new Float32Array(body.colors.map((c) => c / 255));
+  const tris = V < 65536 ? new Uint16Array(body.indices) : new Uint32Array(body.indices);
+  const skinPos = new Float32Array(3 * V), skinNrm = new Float32Array(3 * V);
 
   // ------------------------------------------------------------ quaternion maths
   // q = [x, y, z, w]
@@ -126,28 +153,48 @@
   }
 
   // --------------------------------------------------------------------- camera
-  // Orbit around the centre of the rest pose; yaw about Y, pitch about the camera's X axis.
+  // Orbit around the centre of the figure at rest; yaw about Y, pitch about the camera's X axis.
   const rest = pose(0, true).pos;
   const lo = [0, 1, 2].map((k) => Math.min(...rest.map((p) => p[k])));
   const hi = [0, 1, 2].map((k) => Math.max(...rest.map((p) => p[k])));
+  for (let v = 0; v < V; v++) {
+    for (let k = 0; k < 3; k++) {
+      lo[k] = Math.min(lo[k], restPos[3 * v + k]);
+      hi[k] = Math.max(hi[k], restPos[3 * v + k]);
+    }
+  }
   const target = [0, 1, 2].map((k) => (lo[k] + hi[k]) / 2);
   const size = Math.max(0.2, Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]));
   const floorY = lo[1] - 0.15 * size; // a reference grid just below the figure
   const FOV = (35 * Math.PI) / 180;
-  const home = { yaw: 0.35, pitch: 0.15, dist: 1.7 * size };
+  const home = { yaw: 0.35, pitch: 0.15, dist: 1.25 * size };
   const cam = { ...home };
   let W = 0, H = 0, F = 1;
 
-  // World point -> [screen x, screen y, depth], or null when behind the camera.
-  function project(p) {
-    const dx = p[0] - target[0], dy = p[1] - target[1], dz = p[2] - target[2];
+  // The camera's rotation (rows: its right, up and backward axes in world coordinates).
+  function camAxes() {
     const cy = Math.cos(cam.yaw), sy = Math.sin(cam.yaw);
     const cp = Math.cos(cam.pitch), sp = Math.sin(cam.pitch);
-    const x1 = cy * dx - sy * dz, z1 = sy * dx + cy * dz;
-    const y2 = cp * dy - sp * z1, z2 = sp * dy + cp * z1;
-    const depth = cam.dist - z2;
+    return [[cy, 0, -sy], [-sp * sy, cp, -sp * cy], [cp * sy, sp, cp * cy]];
+  }
+  // World point -> [screen x, screen y, depth], or null when behind the camera.
+  function project(p, R = camAxes()) {
+    const d = [p[0] - target[0], p[1] - target[1], p[2] - target[2]];
+    const x = R[0][0] * d[0] + R[0][1] * d[1] + R[0][2] * d[2];
+    const y = R[1][0] * d[0] + R[1][1] * d[1] + R[1][2] * d[2];
+    const z = R[2][0] * d[0] + R[2][1] * d[1] + R[2][2] * d[2];
+    const depth = cam.dist - z;
     if (depth < 0.05 * size) return null;
-    return [W / 2 + (F * x1) / depth, H / 2 - (F * y2) / depth, depth];
+    return [W / 2 + (F * x) / depth, H / 2 - (F * y) / depth, depth];
+  }
+
+  // Lights, in camera space (x right, y up, z toward the viewer): a key light from the upper
+  // left front and a weaker fill from the right; ambient keeps the shadow side readable.
+  const KEY = normalize([-0.45, 0.6, 0.65]), FILL = normalize([0.7, 0.05, 0.45]);
+  const AMBIENT = 0.32, KEY_GAIN = 0.62, FILL_GAIN = 0.22;
+  function normalize(v) {
+    const n = Math.hypot(v[0], v[1], v[2]) || 1;
+    return [v[0] / n, v[1] / n, v[2] / n];
   }
 
   // ---------------------------------------------------------------------- clock
@@ -232,6 +279,42 @@
   const frameOf = (t) => Math.min(T - 1, Math.max(0, Math.floor(t * fps + 1e-6)));
 
   // -------------------------------------------------------------------- drawing
+  // Skinning: vertex v of joint j at rest r_j goes to world_j · (v − r_j), world_j being the
+  // joint's posed rotation and position (the rest pose has no rotations).
+  function skin(posed) {
+    const M = posed.rot.map((q) => {
+      const [x, y, z, w] = q;
+      return [
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+      ];
+    });
+    for (let v = 0; v < V; v++) {
+      const j = vJoint[v], m = M[j], p = posed.pos[j], r = rest[j], o = 3 * v;
+      const dx = restPos[o] - r[0], dy = restPos[o + 1] - r[1], dz = restPos[o + 2] - r[2];
+      const nx = restNrm[o], ny = restNrm[o + 1], nz = restNrm[o + 2];
+      skinPos[o] = p[0] + m[0] * dx + m[1] * dy + m[2] * dz;
+      skinPos[o + 1] = p[1] + m[3] * dx + m[4] * dy + m[5] * dz;
+      skinPos[o + 2] = p[2] + m[6] * dx + m[7] * dy + m[8] * dz;
+      skinNrm[o] = m[0] * nx + m[1] * ny + m[2] * nz;
+      skinNrm[o + 1] = m[3] * nx + m[4] * ny + m[5] * nz;
+      skinNrm[o + 2] = m[6] * nx + m[7] * ny + m[8] * nz;
+    }
+  }
+
+  // The floor grid's line segments, world coordinates.
+  const floorLines = [];
+  {
+    const step = 0.25, n = 4;
+    for (let i = -n; i <= n; i++) {
+      floorLines.push(
+        [target[0] + i * step, floorY, target[2] - n * step], [target[0] + i * step, floorY, target[2] + n * step],
+        [target[0] - n * step, floorY, target[2] + i * step], [target[0] + n * step, floorY, target[2] + i * step]);
+    }
+  }
+  const BACKGROUND = [0x1e, 0x21, 0x26], FLOOR = [0x34, 0x39, 0x43];
+
   function resize() {
     const dpr = window.devicePixelRatio || 1;
     const w = canvas.clientWidth || 800, h = canvas.clientHeight || 600;
@@ -241,78 +324,205 @@
       canvas.width = Math.round(w * dpr);
       canvas.height = Math.round(h * dpr);
     }
-    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     F = H / 2 / Math.tan(FOV / 2);
+    return dpr;
   }
 
-  function drawFloor() {
-    ctx.strokeStyle = "#343943";
-    ctx.lineWidth = 1;
-    const step = 0.25, n = 4;
-    for (let i = -n; i <= n; i++) {
-      for (const [a, b] of [
-        [[target[0] + i * step, floorY, target[2] - n * step], [target[0] + i * step, floorY, target[2] + n * step]],
-        [[target[0] - n * step, floorY, target[2] + i * step], [target[0] + n * step, floorY, target[2] + i * step]],
-      ]) {
-        const pa = project(a), pb = project(b);
-        if (!pa || !pb) continue;
-        ctx.beginPath();
-        ctx.moveTo(pa[0], pa[1]);
-        ctx.lineTo(pb[0], pb[1]);
-        ctx.stroke();
-      }
+  // WebGL: depth-tested, back faces culled, per-pixel Lambert shading of the two lights.
+  // Canvas 2D where WebGL is not available: the same triangles, flat-shaded, back to front.
+  const renderer = makeWebGL() || makeCanvas2D();
+  if (!renderer) {
+    fail("this browser draws neither WebGL nor Canvas 2D");
+    return;
+  }
+
+  function makeWebGL() {
+    let gl = null;
+    try {
+      gl = canvas.getContext("webgl", { antialias: true, alpha: false, depth: true });
+    } catch (err) {
+      gl = null;
     }
+    if (!gl) return null;
+    const compile = (type, src) => {
+      const sh = gl.createShader(type);
+      gl.shaderSource(sh, src);
+      gl.compileShader(sh);
+      if (!gl.getShaderParameter(sh, gl.COMPILE_STATUS)) throw new Error(gl.getShaderInfoLog(sh));
+      return sh;
+    };
+    const program = (vs, fs) => {
+      const p = gl.createProgram();
+      gl.attachShader(p, compile(gl.VERTEX_SHADER, vs));
+      gl.attachShader(p, compile(gl.FRAGMENT_SHADER, fs));
+      gl.linkProgram(p);
+      if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error(gl.getProgramInfoLog(p));
+      return p;
+    };
+    let lit, flat;
+    try {
+      lit = program(
+        "attribute vec3 aPos; attribute vec3 aNrm; attribute vec3 aCol;" +
+        "uniform mat4 uView; uniform mat4 uProj; uniform mat3 uRot;" +
+        "varying vec3 vN; varying vec3 vC;" +
+        "void main() { vN = uRot * aNrm; vC = aCol; gl_Position = uProj * uView * vec4(aPos, 1.0); }",
+        "precision mediump float; varying vec3 vN; varying vec3 vC;" +
+        "uniform vec3 uKey; uniform vec3 uFill; uniform vec3 uGain;" +
+        "void main() { vec3 n = normalize(vN);" +
+        " float k = uGain.x + uGain.y * max(dot(n, uKey), 0.0) + uGain.z * max(dot(n, uFill), 0.0);" +
+        " gl_FragColor = vec4(min(vC * k, 1.0), 1.0); }");
+      flat = program(
+        "attribute vec3 aPos; uniform mat4 uView; uniform mat4 uProj;" +
+        "void main() { gl_Position = uProj * uView * vec4(aPos, 1.0); }",
+        "precision mediump float; uniform vec3 uColor; void main() { gl_FragColor = vec4(uColor, 1.0); }");
+    } catch (err) {
+      console.warn("s2m preview: WebGL shaders failed (" + err.message + "); drawing with Canvas 2D");
+      return null;
+    }
+    const buffer = (target, data, usage) => {
+      const b = gl.createBuffer();
+      gl.bindBuffer(target, b);
+      gl.bufferData(target, data, usage);
+      return b;
+    };
+    const posBuf = buffer(gl.ARRAY_BUFFER, skinPos, gl.DYNAMIC_DRAW);
+    const nrmBuf = buffer(gl.ARRAY_BUFFER, skinNrm, gl.DYNAMIC_DRAW);
+    const colBuf = buffer(gl.ARRAY_BUFFER, vColor, gl.STATIC_DRAW);
+    const idxBuf = buffer(gl.ELEMENT_ARRAY_BUFFER, tris, gl.STATIC_DRAW);
+    const wide = tris instanceof Uint32Array;
+    if (wide && !gl.getExtension("OES_element_index_uint")) return null;
+    const floorBuf = buffer(gl.ARRAY_BUFFER, new Float32Array(floorLines.flat()), gl.STATIC_DRAW);
+    const loc = (p, names) => Object.fromEntries(names.map((n) =>
+      [n, n[0] === "a" ? gl.getAttribLocation(p, n) : gl.getUniformLocation(p, n)]));
+    const L = loc(lit, ["aPos", "aNrm", "aCol", "uView", "uProj", "uRot", "uKey", "uFill", "uGain"]);
+    const Lf = loc(flat, ["aPos", "uView", "uProj", "uColor"]);
+    const attrib = (location, buf) => {
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.enableVertexAttribArray(location);
+      gl.vertexAttribPointer(location, 3, gl.FLOAT, false, 0, 0);
+    };
+    return {
+      name: "webgl",
+      draw(posed) {
+        resize();
+        gl.viewport(0, 0, canvas.width, canvas.height);
+        gl.clearColor(...BACKGROUND.map((c) => c / 255), 1);
+        gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+        gl.enable(gl.DEPTH_TEST);
+        // View: camera-space = R · (p − target) − (0, 0, dist); column-major for WebGL.
+        const R = camAxes();
+        const t = [0, 1, 2].map((r) => -(R[r][0] * target[0] + R[r][1] * target[1] + R[r][2] * target[2]));
+        t[2] -= cam.dist;
+        const view = new Float32Array([
+          R[0][0], R[1][0], R[2][0], 0, R[0][1], R[1][1], R[2][1], 0, R[0][2], R[1][2], R[2][2], 0, t[0], t[1], t[2], 1]);
+        const f = 1 / Math.tan(FOV / 2), near = 0.02 * size, far = 40 * size;
+        const proj = new Float32Array([
+          f * H / W, 0, 0, 0, 0, f, 0, 0, 0, 0, (far + near) / (near - far), -1, 0, 0, (2 * far * near) / (near - far), 0]);
+        const rot = new Float32Array([R[0][0], R[1][0], R[2][0], R[0][1], R[1][1], R[2][1], R[0][2], R[1][2], R[2][2]]);
+
+        gl.useProgram(flat);
+        gl.uniformMatrix4fv(Lf.uView, false, view);
+        gl.uniformMatrix4fv(Lf.uProj, false, proj);
+        gl.uniform3fv(Lf.uColor, FLOOR.map((c) => c / 255));
+        gl.disableVertexAttribArray(L.aNrm);
+        gl.disableVertexAttribArray(L.aCol);
+        attrib(Lf.aPos, floorBuf);
+        gl.drawArrays(gl.LINES, 0, floorLines.length);
+
+        skin(posed);
+        gl.useProgram(lit);
+        gl.uniformMatrix4fv(L.uView, false, view);
+        gl.uniformMatrix4fv(L.uProj, false, proj);
+        gl.uniformMatrix3fv(L.uRot, false, rot);
+        gl.uniform3fv(L.uKey, KEY);
+        gl.uniform3fv(L.uFill, FILL);
+        gl.uniform3fv(L.uGain, [AMBIENT, KEY_GAIN, FILL_GAIN]);
+        gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
+        gl.bufferSubData(gl.ARRAY_BUFFER, 0, skinPos);
+        attrib(L.aPos, posBuf);
+        gl.bindBuffer(gl.ARRAY_BUFFER, nrmBuf);
+        gl.bufferSubData(gl.ARRAY_BUFFER, 0, skinNrm);
+        attrib(L.aNrm, nrmBuf);
+        attrib(L.aCol, colBuf);
+        gl.enable(gl.CULL_FACE);
+        gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, idxBuf);
+        gl.drawElements(gl.TRIANGLES, tris.length, wide ? gl.UNSIGNED_INT : gl.UNSIGNED_SHORT, 0);
+        gl.disable(gl.CULL_FACE);
+      },
+    };
+  }
+
+  function makeCanvas2D() {
+    const ctx = canvas.getContext("2d");
+    if (!ctx) return null;
+    const order = new Uint32Array(tris.length / 3), depth = new Float32Array(tris.length / 3);
+    const screen = new Float32Array(3 * V);
+    const css = (c) => `rgb(${c[0]},${c[1]},${c[2]})`;
+    return {
+      name: "canvas2d",
+      draw(posed) {
+        const dpr = resize();
+        ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+        ctx.fillStyle = css(BACKGROUND);
+        ctx.fillRect(0, 0, W, H);
+        const R = camAxes();
+        ctx.strokeStyle = css(FLOOR);
+        ctx.lineWidth = 1;
+        for (let i = 0; i < floorLines.length; i += 2) {
+          const a = project(floorLines[i], R), b = project(floorLines[i + 1], R);
+          if (!a || !b) continue;
+          ctx.beginPath();
+          ctx.moveTo(a[0], a[1]);
+          ctx.lineTo(b[0], b[1]);
+          ctx.stroke();
+        }
+        skin(posed);
+        for (let v = 0; v < V; v++) {
+          const s = project([skinPos[3 * v], skinPos[3 * v + 1], skinPos[3 * v + 2]], R);
+          screen.set(s ? s : [NaN, NaN, NaN], 3 * v);
+        }
+        // Front faces wind clockwise on a y-down screen; the rest are culled.
+        let n = 0;
+        for (let t = 0; t < tris.length; t += 3) {
+          const a = 3 * tris[t], b = 3 * tris[t + 1], c = 3 * tris[t + 2];
+          const area = (screen[b] - screen[a]) * (screen[c + 1] - screen[a + 1]) -
+            (screen[b + 1] - screen[a + 1]) * (screen[c] - screen[a]);
+          if (!(area < 0)) continue; // also skips NaN (behind the camera)
+          depth[n] = screen[a + 2] + screen[b + 2] + screen[c + 2];
+          order[n++] = t;
+        }
+        const idx = Array.from({ length: n }, (_, i) => i).sort((x, y) => depth[y] - depth[x]);
+        for (const i of idx) {
+          const t = order[i];
+          let nx = 0, ny = 0, nz = 0, r = 0, g = 0, bl = 0;
+          for (let k = 0; k < 3; k++) {
+            const v = 3 * tris[t + k];
+            nx += skinNrm[v]; ny += skinNrm[v + 1]; nz += skinNrm[v + 2];
+            r += vColor[v]; g += vColor[v + 1]; bl += vColor[v + 2];
+          }
+          const cn = normalize([
+            R[0][0] * nx + R[0][1] * ny + R[0][2] * nz,
+            R[1][0] * nx + R[1][1] * ny + R[1][2] * nz,
+            R[2][0] * nx + R[2][1] * ny + R[2][2] * nz]);
+          const k = AMBIENT + KEY_GAIN * Math.max(0, cn[0] * KEY[0] + cn[1] * KEY[1] + cn[2] * KEY[2]) +
+            FILL_GAIN * Math.max(0, cn[0] * FILL[0] + cn[1] * FILL[1] + cn[2] * FILL[2]);
+          const col = [r, g, bl].map((c) => Math.round(Math.min(1, (c / 3) * k) * 255));
+          const a = 3 * tris[t], b = 3 * tris[t + 1], c = 3 * tris[t + 2];
+          ctx.fillStyle = ctx.strokeStyle = css(col);
+          ctx.beginPath();
+          ctx.moveTo(screen[a], screen[a + 1]);
+          ctx.lineTo(screen[b], screen[b + 1]);
+          ctx.lineTo(screen[c], screen[c + 1]);
+          ctx.closePath();
+          ctx.fill();
+          ctx.stroke(); // hides the hairline seams between neighbouring triangles
+        }
+      },
+    };
   }
 
   function draw(t) {
-    resize();
-    ctx.fillStyle = "#1e2126";
-    ctx.fillRect(0, 0, W, H);
-    drawFloor();
-
-    const { pos, rot } = pose(t, false);
-    const pts = pos.map(project);
-    // Painter's algorithm: bones, joint dots and the head, far to near.
-    const items = [];
-    for (let j = 0; j < J; j++) {
-      const r = isFinger[j] ? 0.006 : 0.025; // metres
-      const a = pts[j];
-      if (!a) continue;
-      const p = parents[j];
-      if (p >= 0 && pts[p]) {
-        const b = pts[p];
-        items.push({ depth: (a[2] + b[2]) / 2, kind: "bone", a, b, w: (2 * r * F) / ((a[2] + b[2]) / 2), c: color[j] });
-      }
-      items.push({ depth: a[2] - 1e-4, kind: "dot", a, w: (1.3 * r * F) / a[2], c: "#f2f3f5" });
-    }
-    if (headJoint >= 0) {
-      const hr = rot[headJoint], hp = pos[headJoint];
-      const centre = rotate(hr, [0, 0.09, 0.01]);
-      const nose = rotate(hr, [0, 0.08, 0.11]);
-      const c = project([hp[0] + centre[0], hp[1] + centre[1], hp[2] + centre[2]]);
-      const n = project([hp[0] + nose[0], hp[1] + nose[1], hp[2] + nose[2]]);
-      if (c) items.push({ depth: c[2], kind: "head", a: c, w: (0.1 * F) / c[2], c: "#c8ccd4" });
-      if (n) items.push({ depth: n[2], kind: "dot", a: n, w: (0.02 * F) / n[2], c: "#ff6b6b" });
-    }
-    items.sort((x, y) => y.depth - x.depth);
-    ctx.lineCap = "round";
-    for (const it of items) {
-      if (it.kind === "bone") {
-        ctx.strokeStyle = it.c;
-        ctx.lineWidth = Math.max(1, it.w);
-        ctx.beginPath();
-        ctx.moveTo(it.b[0], it.b[1]);
-        ctx.lineTo(it.a[0], it.a[1]);
-        ctx.stroke();
-      } else {
-        ctx.fillStyle = it.c;
-        ctx.globalAlpha = it.kind === "head" ? 0.55 : 1;
-        ctx.beginPath();
-        ctx.arc(it.a[0], it.a[1], Math.max(1, it.w), 0, 2 * Math.PI);
-        ctx.fill();
-        ctx.globalAlpha = 1;
-      }
-    }
+    renderer.draw(pose(t, false));
   }
 
   // ------------------------------------------------------------------ UI wiring
@@ -388,6 +598,7 @@
     get playing() { return playing; },
     get clockSource() { return source; },
     get camera() { return { ...cam }; },
+    renderer: renderer.name,
     play,
     pause,
     seek,
