@@ -56,7 +56,7 @@ step "rust tests (GPU tests on lavapipe, required)"
 # instance the test processes create; the layer only reorders adapters, which wgpu does itself.
 # (The s2m binary does the same on its own; its tests check that with this variable removed.)
 if [ -z "${XDG_RUNTIME_DIR:-}" ] && [ -z "${WAYLAND_DISPLAY:-}" ]; then export NODEVICE_SELECT=1; fi
-S2M_REQUIRE_GPU=1 cargo test --workspace -- --include-ignored --skip ten_minutes_stream_exactly --skip corpus_slow # runs the #[ignore]d GPU tests; the slow 10-min stream stays off
+S2M_REQUIRE_DATA=1 S2M_REQUIRE_GPU=1 cargo test --workspace -- --include-ignored --skip ten_minutes_stream_exactly --skip corpus_slow # runs the #[ignore]d GPU tests; the slow 10-min stream stays off
 
 step "HTML preview in headless Chromium (tests/browser)"
 tests/browser/run.sh

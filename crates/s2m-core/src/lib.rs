@@ -19,6 +19,11 @@ pub mod ecapa_tdnn;
 pub mod error;
 pub mod export;
 pub mod frame_features;
+pub mod live;
+// Replaying a recording into a live stream and measuring latency (examples/live.rs,
+// benches/live.rs): test support like `testing`, behind the same feature.
+#[cfg(any(test, feature = "testing"))]
+pub mod live_feed;
 pub mod mdm;
 // The model file and its conditioning, then the options; `pipeline` and `windowed` re-export
 // them (model <- options <- windowed <- pipeline: no module imports one above it).
