@@ -12,11 +12,8 @@
 
 use std::process::ExitCode;
 
-use s2m::core::audio::{Downmix, SAMPLE_RATE, Stream16k};
-use s2m::core::diffusion::SamplerKind;
-use s2m::core::pipeline::{GenerateOptions, Model};
-use s2m::core::windowed::WindowOptions;
-use s2m::{Device, Generator};
+use s2m::core::audio::{SAMPLE_RATE, Stream16k};
+use s2m::{Device, Downmix, GenerateOptions, Generator, Model, MotionChunk, SamplerKind, WindowOptions};
 
 fn main() -> ExitCode {
     match run() {
@@ -73,7 +70,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut lo = vec![f32::INFINITY; joints * 3];
     let mut hi = vec![f32::NEG_INFINITY; joints * 3];
     let mut frames = 0usize;
-    let mut update = |chunks: Vec<s2m::core::windowed::MotionChunk>| {
+    let mut update = |chunks: Vec<MotionChunk>| {
         for c in chunks {
             for row in c.data.index_axis(ndarray::Axis(0), 0).rows() {
                 for (i, &v) in row.iter().enumerate() {

@@ -17,6 +17,8 @@
 //! speech's timing).
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, TryLockError};
 
 use ndarray::{Array1, Array2, Array3, Axis};
 
@@ -47,6 +49,20 @@ pub struct Model {
     pub path: PathBuf,
     /// Total number of parameters in the file.
     pub n_params: usize,
+    /// The prosody encoder's buffers, reused by every encoder pass ([`EncoderCache`]).
+    encoder_cache: EncoderCache,
+}
+
+/// The prosody encoder's [`EcapaWorkspace`], kept in the [`Model`] so that repeated calls
+/// ([`Model::prosody`], [`Model::condition`]: once per generation, once per window) reuse its
+/// buffers instead of growing new ones. Behind a mutex, as a shared model is encoded from
+/// several threads; a pass that finds it in use takes a fresh workspace rather than waiting.
+/// Nothing in a workspace carries over from one pass to the next (results are bit-identical).
+#[derive(Debug, Default)]
+struct EncoderCache {
+    ws: Mutex<EcapaWorkspace>,
+    /// Passes that grew the cached workspace's buffers (a test's window on the reuse).
+    grew: AtomicUsize,
 }
 
 impl Model {
@@ -100,7 +116,19 @@ impl Model {
             motion_std,
             path,
             n_params,
+            encoder_cache: EncoderCache::default(),
         })
+    }
+
+    /// Bytes held by the cached encoder workspace and how many passes grew it (for tests: two
+    /// passes over the same length grow it once). Not part of the stable API.
+    #[doc(hidden)]
+    pub fn encoder_workspace_stats(&self) -> (usize, usize) {
+        let bytes = match self.encoder_cache.ws.lock() {
+            Ok(ws) => ws.bytes(),
+            Err(poisoned) => poisoned.into_inner().bytes(),
+        };
+        (bytes, self.encoder_cache.grew.load(Ordering::Relaxed))
     }
 
     /// Motion frames for `samples_16k` samples of 16 kHz audio: `samples · fps / 16000`.
@@ -128,13 +156,20 @@ impl Model {
         check_encoder_length(samples_16k.len() as u64)?;
         let fbank = audio::fbank(samples_16k)?;
         let normed = audio::gcmvn(&fbank, &self.gcmvn_mean, &self.gcmvn_std);
-        let (e, mfa) = if with_mfa {
-            let (e, mfa) = self
-                .prosody_encoder
-                .forward_with_mfa(&mut EcapaWorkspace::new(), normed.view())?;
-            (e, Some(mfa))
-        } else {
-            (self.prosody_encoder.forward(normed.view())?, None)
+        let run = |ws: &mut EcapaWorkspace| -> Result<(Array1<f32>, Option<Array2<f32>>)> {
+            if with_mfa {
+                let (e, mfa) = self.prosody_encoder.forward_with_mfa(ws, normed.view())?;
+                Ok((e, Some(mfa)))
+            } else {
+                Ok((self.prosody_encoder.forward_with(ws, normed.view())?, None))
+            }
+        };
+        let (e, mfa) = match self.encoder_cache.ws.try_lock() {
+            Ok(mut ws) => self.encoder_cache.run(&mut ws, run)?,
+            // A pass that panicked left only scratch values behind: the buffers are still good.
+            Err(TryLockError::Poisoned(p)) => self.encoder_cache.run(&mut p.into_inner(), run)?,
+            // Another thread is encoding with this model: do not wait for it.
+            Err(TryLockError::WouldBlock) => run(&mut EcapaWorkspace::new())?,
         };
         // Finite weights can still overflow f32; never hand out a NaN embedding (or feature).
         let bad = e
@@ -211,6 +246,18 @@ impl Model {
             AudioInput::Path(p) => self.prosody(&wave).map_err(|e| audio::naming(p, e)),
             AudioInput::Samples { .. } => self.prosody(&wave),
         }
+    }
+}
+
+impl EncoderCache {
+    /// `run` on the cached workspace `ws`, counting a pass that grew it.
+    fn run<T>(&self, ws: &mut EcapaWorkspace, run: impl FnOnce(&mut EcapaWorkspace) -> Result<T>) -> Result<T> {
+        let before = ws.bytes();
+        let out = run(ws);
+        if ws.bytes() > before {
+            self.grew.fetch_add(1, Ordering::Relaxed);
+        }
+        out
     }
 }
 
@@ -318,6 +365,43 @@ mod tests {
             from_bytes.prosody(&audio).expect("prosody"),
             from_file.prosody(&audio).expect("prosody")
         );
+    }
+
+    /// The encoder's workspace lives in the model: a second pass over audio of the same length
+    /// grows nothing, and every pass gives the bits a fresh workspace gives.
+    #[test]
+    fn encoder_passes_reuse_the_models_workspace_bit_for_bit() {
+        for name in ["model_tiny.safetensors", "model_tiny_frames.safetensors"] {
+            let model = Model::load(fixtures_dir().join(name)).expect("load");
+            assert_eq!(model.encoder_workspace_stats(), (0, 0), "{name}: nothing before a pass");
+            let audio: Vec<f32> = (0..24_000).map(|i| (i as f32 * 0.037).sin() * 0.25).collect();
+            let fresh = {
+                let fbank = audio::fbank(&audio).expect("fbank");
+                let normed = audio::gcmvn(&fbank, &model.gcmvn_mean, &model.gcmvn_std);
+                model
+                    .prosody_encoder
+                    .forward_with_mfa(&mut EcapaWorkspace::new(), normed.view())
+                    .expect("fresh workspace")
+            };
+            let first = model.prosody(&audio).expect("prosody");
+            let (bytes, grew) = model.encoder_workspace_stats();
+            assert!(bytes > 0, "{name}: the pass used the model's workspace");
+            assert_eq!(grew, 1, "{name}");
+            let second = model.prosody(&audio).expect("prosody");
+            let frames = model.frames_for(audio.len());
+            let cond = model.condition(&audio, frames, None).expect("condition");
+            let (e, mfa) = model.prosody_and_mfa(&audio).expect("prosody and mfa");
+            assert_eq!(
+                model.encoder_workspace_stats(),
+                (bytes, 1),
+                "{name}: no growth after the first pass"
+            );
+            assert_eq!(first, fresh.0, "{name}: as with a fresh workspace");
+            for v in [&second, &cond.prosody, &e] {
+                assert_eq!(v, &first, "{name}");
+            }
+            assert_eq!(mfa, fresh.1, "{name}: mfa as with a fresh workspace");
+        }
     }
 
     #[test]

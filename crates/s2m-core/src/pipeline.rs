@@ -26,8 +26,9 @@ use ndarray::{Array1, Array2, Array3, Axis};
 use crate::audio;
 use crate::diffusion::{Noise, SampleRequest, Sampler, StepObserver};
 use crate::error::{Error, Result};
+use crate::export::Skeleton;
 use crate::options::{Progress, ProgressObserver, check_options};
-use crate::windowed::{self, MotionChunk, SampledWindow};
+use crate::windowed::{self, MotionChunk, SampledWindow, local_quaternions};
 
 pub use crate::model::{AudioInput, Condition, MAX_ENCODER_FRAMES, Model, check_encoder_length, denormalise, load_16k};
 pub use crate::options::{DEFAULT_DDIM_STEPS, GenerateOptions, MAX_NUM_SAMPLES};
@@ -63,6 +64,20 @@ impl Motion {
     /// Number of frames.
     pub fn frames(&self) -> usize {
         self.data.dim().1
+    }
+
+    /// Sample b's local joint rotations on `skeleton`, for a game's rig: `[frames, joints, 4]`
+    /// ([`crate::windowed::local_quaternions`]; joint names `skeleton.names`, parents
+    /// `skeleton.parents`).
+    /// Errors: `b` out of range is `InvalidArgument`; otherwise as [`crate::windowed::local_quaternions`].
+    pub fn local_quaternions(&self, b: usize, skeleton: &Skeleton) -> Result<Array3<f32>> {
+        let samples = self.data.dim().0;
+        if b >= samples {
+            return Err(Error::InvalidArgument(format!(
+                "sample {b} of a motion with {samples} samples"
+            )));
+        }
+        local_quaternions(self.data.index_axis(Axis(0), b), skeleton)
     }
 }
 

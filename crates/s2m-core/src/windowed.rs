@@ -40,14 +40,16 @@
 //! audio) and never imports it; [`WindowOptions`], [`Progress`] and [`ProgressObserver`] are
 //! defined with the other options and re-exported here.
 
+use std::borrow::Borrow;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
-use ndarray::{Array1, Array3, Axis, s};
+use ndarray::{Array1, Array3, ArrayView2, Axis, s};
 
 use crate::audio;
 use crate::diffusion::{Inpaint, Noise, SampleRequest, Sampler, SpacedSchedule, StepObserver};
 use crate::error::{Error, Result};
+use crate::export::Skeleton;
 use crate::model::{Model, denormalise};
 use crate::noise;
 use crate::options::{GenerateOptions, check_options};
@@ -63,6 +65,47 @@ pub const WINDOW_SEED_STRIDE: u64 = 0x9E37_79B9_7F4A_7C15;
 pub struct MotionChunk {
     pub start: usize,
     pub data: Array3<f32>,
+}
+
+impl MotionChunk {
+    /// Sample b's local joint rotations on `skeleton`, `[n, joints, 4]` for frames
+    /// `start .. start + n` ([`local_quaternions`]; joint names `skeleton.names`, parents
+    /// `skeleton.parents`). Errors: `b` out of range is `InvalidArgument`; otherwise as
+    /// [`local_quaternions`].
+    pub fn local_quaternions(&self, b: usize, skeleton: &Skeleton) -> Result<Array3<f32>> {
+        let samples = self.data.dim().0;
+        if b >= samples {
+            return Err(Error::InvalidArgument(format!(
+                "sample {b} of a motion chunk with {samples} samples"
+            )));
+        }
+        local_quaternions(self.data.index_axis(Axis(0), b), skeleton)
+    }
+}
+
+/// The local rotation of every joint of `skeleton` in every frame of `motion` (`[frames, 129]`
+/// axis-angle: one sample of a [`MotionChunk`] or a [`crate::pipeline::Motion`]), as unit
+/// quaternions `[frames, joints, 4]` in `x, y, z, w` order (glTF's, three.js's, glam's): joint
+/// k's rotation relative to its parent `skeleton.parents[k]` (names `skeleton.names`), joint 0
+/// (the pelvis, the root) the identity, the finger joints including the skeleton's hand rest
+/// pose. The same numbers as the `.json` export ([`crate::export::json`]), with its
+/// convention: the rest pose has no rotations, world(k) = world(parent) · T(offset) · R(q), and
+/// one joint's consecutive frames are sign-continuous (dot ≥ 0) within one call, so lerp +
+/// normalise between frames takes the short way (across calls, e.g. stream chunks, negate a
+/// chunk's first frame of a joint when its dot with the last one shown is negative).
+///
+/// Errors: motion that is not `[T ≥ 1, 129]` or not finite, or a skeleton that is not the
+/// 44-joint one, are `InvalidArgument`/`NonFinite` ([`crate::export::check_motion`],
+/// [`Skeleton::validate`]).
+pub fn local_quaternions(motion: ArrayView2<'_, f32>, skeleton: &Skeleton) -> Result<Array3<f32>> {
+    crate::export::check_motion(motion, 1)?;
+    skeleton.validate()?;
+    let joints = skeleton.len();
+    let q: Vec<f32> = crate::export::continuous_rotations(motion, skeleton)
+        .iter()
+        .flat_map(|q| q.to_array().map(|x| x as f32))
+        .collect();
+    Array3::from_shape_vec((motion.nrows(), joints, 4), q).map_err(|e| Error::Internal(e.to_string()))
 }
 
 /// One sampled window: its frames `[start, end)` and the prosody vector that conditioned them
@@ -81,10 +124,12 @@ struct Prev {
     x0: Array3<f32>,
 }
 
-/// Windowed generation over pushed 16 kHz audio (see the module docs).
+/// Windowed generation over pushed 16 kHz audio (see the module docs). Holds its model by any
+/// `Borrow<Model>`: `&Model`, or `Arc<Model>` for a streamer that owns what it needs (`'static`,
+/// and `Send` like the model, so it can run on a worker thread).
 #[derive(Debug)]
-pub struct Streamer<'m> {
-    model: &'m Model,
+pub struct Streamer<M: Borrow<Model>> {
+    model: M,
     opts: GenerateOptions,
     schedule: SpacedSchedule,
     guidance: f32,
@@ -111,20 +156,20 @@ pub struct Streamer<'m> {
     exact_spans: bool,
 }
 
-impl<'m> Streamer<'m> {
+impl<M: Borrow<Model>> Streamer<M> {
     /// A streamer for `model` with these options (sampler, steps, guidance, seed, num_samples,
     /// prosody override, window, observer). Injected noise (`noise_x_t`, `noise_z`) is for
     /// single-window calls ([`crate::pipeline::generate`]) and refused here.
-    pub fn new(model: &'m Model, opts: &GenerateOptions) -> Result<Self> {
-        let (schedule, (w, o, c)) = check_options(model, opts)?;
+    pub fn new(model: M, opts: &GenerateOptions) -> Result<Self> {
+        let m = model.borrow();
+        let (schedule, (w, o, c)) = check_options(m, opts)?;
         if opts.noise_x_t.is_some() || opts.noise_z.is_some() {
             return Err(Error::InvalidArgument(
                 "injected noise is only supported for audio that fits one window".into(),
             ));
         }
         Ok(Self {
-            model,
-            guidance: opts.guidance.unwrap_or(model.config.diffusion.guidance_scale),
+            guidance: opts.guidance.unwrap_or(m.config.diffusion.guidance_scale),
             opts: opts.clone(),
             schedule,
             w,
@@ -140,8 +185,14 @@ impl<'m> Streamer<'m> {
             done: false,
             observer: opts.observer.clone(),
             sampled: None,
-            exact_spans: model.frame_features()?.is_some(),
+            exact_spans: m.frame_features()?.is_some(),
+            model,
         })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        self.model.borrow()
     }
 
     /// Tell the streamer how many 16 kHz samples will come (for [`Progress::windows`]).
@@ -152,7 +203,7 @@ impl<'m> Streamer<'m> {
     /// Windows the whole audio needs, when its length is known.
     pub fn windows(&self) -> Option<usize> {
         self.total_hint
-            .map(|n| WindowOptions::count(self.w, self.o, frames_of(n, self.model)))
+            .map(|n| WindowOptions::count(self.w, self.o, frames_of(n, self.model())))
     }
 
     /// Frames handed to `emit` so far.
@@ -173,7 +224,7 @@ impl<'m> Streamer<'m> {
         }
         self.audio.extend_from_slice(samples_16k);
         self.pushed += samples_16k.len() as u64;
-        let available = frames_of(self.pushed, self.model);
+        let available = frames_of(self.pushed, self.model());
         loop {
             let start = self.prev.as_ref().map_or(0, |p| p.start + self.w - self.o);
             // Strictly more audio than this window: it is not the last one.
@@ -190,11 +241,12 @@ impl<'m> Streamer<'m> {
         if self.done {
             return Ok(());
         }
-        let n = frames_of(self.pushed, self.model);
+        let n = frames_of(self.pushed, self.model());
         if n == 0 {
             return Err(Error::AudioContent(format!(
                 "audio too short: {} samples at 16 kHz give 0 motion frames at {} fps",
-                self.pushed, self.model.config.motion.fps
+                self.pushed,
+                self.model().config.motion.fps
             )));
         }
         // `push` samples a window only when strictly more audio follows it, so the last window
@@ -219,21 +271,22 @@ impl<'m> Streamer<'m> {
         sampler: &mut dyn Sampler,
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
-        let model = self.model;
-        let dim = model.config.motion.dim;
+        let dim = self.model().config.motion.dim;
         let b = self.opts.num_samples;
         let frames = end - start;
         let k = self.schedule.len();
         // The window's own audio: its frames' samples [sample_of(start), sample_of(end)); for a
         // model without frame features the last window reads to the end of the stream (its
         // prosody vector only, as it always has).
-        let a = sample_of(start, model).saturating_sub(self.origin) as usize;
+        let a = sample_of(start, self.model()).saturating_sub(self.origin) as usize;
         let z = if last && !self.exact_spans {
             self.audio.len()
         } else {
-            (sample_of(end, model).saturating_sub(self.origin) as usize).min(self.audio.len())
+            (sample_of(end, self.model()).saturating_sub(self.origin) as usize).min(self.audio.len())
         };
-        let cond = model.condition(&self.audio[a.min(z)..z], frames, self.opts.prosody.as_ref())?;
+        let cond = self
+            .model()
+            .condition(&self.audio[a.min(z)..z], frames, self.opts.prosody.as_ref())?;
         let frame_batch = cond.frame_batch(b)?;
         let prosody = cond.prosody;
         if let Some(sampled) = &mut self.sampled {
@@ -327,7 +380,7 @@ impl<'m> Streamer<'m> {
         self.window += 1;
         // Audio before the earliest frame a later window can start at is no longer needed.
         if !last {
-            let keep_from = sample_of(end.saturating_sub(self.w), model);
+            let keep_from = sample_of(end.saturating_sub(self.w), self.model());
             if keep_from > self.origin {
                 let drop = ((keep_from - self.origin) as usize).min(self.audio.len());
                 self.audio.drain(..drop);
@@ -371,11 +424,12 @@ impl<'m> Streamer<'m> {
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
         let n = x0.dim().1;
-        let data = denormalise(&x0, &self.model.motion_mean, &self.model.motion_std);
+        let model = self.model();
+        let data = denormalise(&x0, &model.motion_mean, &model.motion_std);
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFinite(format!(
                 "{}: denormalised motion at frame {} is not finite",
-                self.model.path.display(),
+                model.path.display(),
                 start + (i / data.dim().2) % n.max(1)
             )));
         }

@@ -124,21 +124,55 @@ impl Denoise for crate::mdm::Mdm {
 #[derive(Debug)]
 pub struct CpuSampler<'m, D: Denoise + ?Sized = crate::mdm::Mdm> {
     denoiser: &'m D,
+    buffers: CpuBuffers,
+}
+
+/// What a [`CpuSampler`] keeps between `sample` calls: the denoiser's activation buffers and
+/// the frame-embedding buffer, grown to the largest request seen, never shrunk. An owner that
+/// cannot keep the sampler's borrow of its denoiser (the `s2m` facade's generator, which
+/// shares its model with its streams) keeps these instead: [`CpuSampler::into_buffers`] takes
+/// them out, [`CpuSampler::with_buffers`] puts them into the next sampler. Nothing in them
+/// carries over from one call to the next, so results do not depend on them (bit for bit).
+#[derive(Debug, Default)]
+pub struct CpuBuffers {
     /// The denoiser's activation buffers, kept between steps and between `sample` calls.
     ws: Workspace,
     /// The frame embedding of every denoiser row `[rows, N, width]` (models with frame
-    /// features), written once per `sample` call; kept between calls (its capacity only grows).
+    /// features), written once per `sample` call.
     frame_emb: Vec<f32>,
+}
+
+impl CpuBuffers {
+    /// Empty buffers (sized by the first call).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.ws.bytes() + std::mem::size_of::<f32>() * self.frame_emb.capacity()
+    }
 }
 
 impl<'m, D: Denoise + ?Sized> CpuSampler<'m, D> {
     /// A sampler over `denoiser` (typically [`crate::mdm::Mdm`]).
     pub fn new(denoiser: &'m D) -> Self {
-        Self {
-            denoiser,
-            ws: Workspace::new(),
-            frame_emb: Vec::new(),
-        }
+        Self::with_buffers(denoiser, CpuBuffers::new())
+    }
+
+    /// A sampler over `denoiser` that reuses `buffers` (from [`CpuSampler::into_buffers`]).
+    pub fn with_buffers(denoiser: &'m D, buffers: CpuBuffers) -> Self {
+        Self { denoiser, buffers }
+    }
+
+    /// The buffers this sampler has grown, for the next one.
+    pub fn into_buffers(self) -> CpuBuffers {
+        self.buffers
+    }
+
+    /// The buffers in use.
+    pub fn buffers(&self) -> &CpuBuffers {
+        &self.buffers
     }
 }
 
@@ -161,8 +195,8 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                 .as_slice()
                 .filter(|c| c.len() == batch * frames * width)
                 .ok_or_else(|| Error::Internal(format!("frame embedding of shape {:?}", cond.shape())))?;
-            self.frame_emb.clear();
-            self.frame_emb.extend_from_slice(cond);
+            self.buffers.frame_emb.clear();
+            self.buffers.frame_emb.extend_from_slice(cond);
             if guided {
                 let null = self.denoiser.null_frame_embedding()?;
                 let null = null
@@ -170,13 +204,13 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                     .filter(|n| n.len() == width)
                     .ok_or_else(|| Error::Internal(format!("null frame embedding of {} values", null.len())))?;
                 for _ in 0..batch * frames {
-                    self.frame_emb.extend_from_slice(null);
+                    self.buffers.frame_emb.extend_from_slice(null);
                 }
             }
             emb_width = Some(width);
         }
         let frame_emb = emb_width
-            .map(|w| ArrayView3::from_shape((rows, frames, w), &self.frame_emb[..]))
+            .map(|w| ArrayView3::from_shape((rows, frames, w), &self.buffers.frame_emb[..]))
             .transpose()
             .map_err(|e| Error::Internal(e.to_string()))?;
 
@@ -209,8 +243,14 @@ impl<D: Denoise + ?Sized> Sampler for CpuSampler<'_, D> {
                     *o = v;
                 }
             }
-            self.denoiser
-                .denoise_into(x_in.view(), t, prosody.view(), frame_emb, &mut self.ws, &mut out)?;
+            self.denoiser.denoise_into(
+                x_in.view(),
+                t,
+                prosody.view(),
+                frame_emb,
+                &mut self.buffers.ws,
+                &mut out,
+            )?;
             let c = coefs(req.schedule, req.kind, j);
             for b in 0..batch {
                 let cond = &out[b * per..(b + 1) * per];
