@@ -49,7 +49,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         None => {
             let dir = root.join("../shared/data/speech");
             let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-                .map_err(|e| format!("{}: {e} (the bench reads ../shared/data; or pass --wav FILE)", dir.display()))?
+                .map_err(|e| {
+                    format!(
+                        "{}: {e} (the bench reads ../shared/data; or pass --wav FILE)",
+                        dir.display()
+                    )
+                })?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .collect();
             files.sort();
@@ -79,7 +84,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|&seed| offline_motion(&model, &audio16, seed, true))
         .collect::<Result<_, _>>()?;
     let off = Quality::of(&audio16, &offline, &offline_shuffled, &offline);
-    println!("\n| setting | window | hop | look-ahead | steps | latency p50 s | p95 s | compute s / s audio | worst snap | timing gap | speed body / hands vs offline | jitter body / hands vs offline |");
+    println!(
+        "\n| setting | window | hop | look-ahead | steps | latency p50 s | p95 s | compute s / s audio | worst snap | timing gap | speed body / hands vs offline | jitter body / hands vs offline |"
+    );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|");
     println!(
         "| offline (windowed, DDIM-20) | 300 | - | - | 20 | - | - | - | {:.1} | {:+.3} | 1.00 / 1.00 | 1.00 / 1.00 |",
@@ -93,8 +100,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ("steps 20", d, 20),
             ("hop 3", LiveOptions { hop: 3, ..d }, 10),
             ("hop 12", LiveOptions { hop: 12, ..d }, 10),
-            ("look-ahead 0", LiveOptions { lookahead: 0, crossfade: 0, ..d }, 10),
-            ("look-ahead 6", LiveOptions { lookahead: 6, crossfade: 6, ..d }, 10),
+            (
+                "look-ahead 0",
+                LiveOptions {
+                    lookahead: 0,
+                    crossfade: 0,
+                    ..d
+                },
+                10,
+            ),
+            (
+                "look-ahead 6",
+                LiveOptions {
+                    lookahead: 6,
+                    crossfade: 6,
+                    ..d
+                },
+                10,
+            ),
             ("window 30", LiveOptions { window: 30, ..d }, 10),
             ("window 90", LiveOptions { window: 90, ..d }, 10),
         ]);
@@ -107,8 +130,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let shuffled: Vec<Array2<f32>> = SEEDS
             .iter()
             .map(|&seed| {
-                live_feed(&model, &shuffle_chunks(&audio16, seed), *lo, *steps, seed, Pace::Simulated, None)
-                    .map(|r| r.motion)
+                live_feed(
+                    &model,
+                    &shuffle_chunks(&audio16, seed),
+                    *lo,
+                    *steps,
+                    seed,
+                    Pace::Simulated,
+                    None,
+                )
+                .map(|r| r.motion)
             })
             .collect::<Result<_, _>>()?;
         let motions: Vec<Array2<f32>> = runs.iter().map(|r| r.motion.clone()).collect();
@@ -175,11 +206,30 @@ fn live_feed(
     stall: Option<Stall>,
 ) -> Result<FeedReport, Box<dyn std::error::Error>> {
     let mut sampler = CpuSampler::new(&model.denoiser);
-    Ok(feed(model, &mut sampler, &opts(steps, seed), lo, a16, CHUNK, pace, stall, &mut |_, _| {})?)
+    Ok(feed(
+        model,
+        &mut sampler,
+        &opts(steps, seed),
+        lo,
+        a16,
+        CHUNK,
+        pace,
+        stall,
+        &mut |_, _| {},
+    )?)
 }
 
-fn offline_motion(model: &Model, a16: &[f32], seed: u64, shuffled: bool) -> Result<Array2<f32>, Box<dyn std::error::Error>> {
-    let a = if shuffled { shuffle_chunks(a16, seed) } else { a16.to_vec() };
+fn offline_motion(
+    model: &Model,
+    a16: &[f32],
+    seed: u64,
+    shuffled: bool,
+) -> Result<Array2<f32>, Box<dyn std::error::Error>> {
+    let a = if shuffled {
+        shuffle_chunks(a16, seed)
+    } else {
+        a16.to_vec()
+    };
     let mut sampler = CpuSampler::new(&model.denoiser);
     let input = AudioInput::Samples {
         samples: &a,
@@ -204,7 +254,11 @@ impl Quality {
     /// Worst snap over the runs, mean timing gap, and speed / jitter per part over `reference`'s.
     fn of(a16: &[f32], runs: &[Array2<f32>], shuffled: &[Array2<f32>], reference: &[Array2<f32>]) -> Self {
         let snap = runs.iter().map(|m| snap_ratio(m.view())).fold(0.0, f64::max);
-        let gap = mean(runs.iter().zip(shuffled).map(|(m, ms)| timing_r(a16, m) - timing_r(a16, ms)));
+        let gap = mean(
+            runs.iter()
+                .zip(shuffled)
+                .map(|(m, ms)| timing_r(a16, m) - timing_r(a16, ms)),
+        );
         let parts = [(0, 39), (39, 129)];
         let ratio = |f: &dyn Fn(ndarray::ArrayView2<f32>, usize, usize) -> f64, (lo, hi): (usize, usize)| {
             mean(runs.iter().map(|m| f(m.view(), lo, hi))) / mean(reference.iter().map(|m| f(m.view(), lo, hi)))
@@ -245,7 +299,11 @@ fn snap_ratio(m: ndarray::ArrayView2<f32>) -> f64 {
         let mut w: Vec<f64> = d[n.saturating_sub(15)..(n + 16).min(d.len())].to_vec();
         w.sort_by(f64::total_cmp);
         let k = w.len();
-        let med = if k % 2 == 1 { w[k / 2] } else { 0.5 * (w[k / 2 - 1] + w[k / 2]) };
+        let med = if k % 2 == 1 {
+            w[k / 2]
+        } else {
+            0.5 * (w[k / 2 - 1] + w[k / 2])
+        };
         if med > 0.0 {
             worst = worst.max(d[n] / med);
         } else if d[n] > 0.0 {
@@ -294,7 +352,9 @@ fn shuffle_chunks(a16: &[f32], seed: u64) -> Vec<f32> {
     let parts: Vec<&[f32]> = a16.chunks(16_000).collect();
     let mut state = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
     let mut next = move || {
-        state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
         (state >> 33) as usize
     };
     loop {
@@ -312,7 +372,13 @@ fn shuffle_chunks(a16: &[f32], seed: u64) -> Vec<f32> {
 fn part_speed(m: ndarray::ArrayView2<f32>, lo: usize, hi: usize) -> f64 {
     let x = m.slice(s![.., lo..hi]);
     let d1: f64 = (1..x.nrows())
-        .map(|n| x.row(n).iter().zip(x.row(n - 1)).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>())
+        .map(|n| {
+            x.row(n)
+                .iter()
+                .zip(x.row(n - 1))
+                .map(|(a, b)| f64::from((a - b).abs()))
+                .sum::<f64>()
+        })
         .sum();
     30.0 * d1 / ((x.nrows() - 1) * (hi - lo)) as f64
 }

@@ -90,7 +90,10 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         Pace::RealTime,
         None,
         &mut |fed, frames| {
-            let _ = write!(err, "\rlive: {fed:5.1} / {total:.1} s of audio pushed, {frames:5} frames out");
+            let _ = write!(
+                err,
+                "\rlive: {fed:5.1} / {total:.1} s of audio pushed, {frames:5} frames out"
+            );
         },
     )?;
     eprintln!();

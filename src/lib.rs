@@ -39,9 +39,13 @@ pub use s2m_gpu as gpu;
 /// The GPU API of [`gpu`]'s public signatures, re-exported for the same reason.
 pub use s2m_gpu::wgpu;
 
+mod live;
+
+pub use live::LiveStream;
 pub use s2m_core::audio::Downmix;
 pub use s2m_core::diffusion::SamplerKind;
 pub use s2m_core::export::{Format, Skeleton};
+pub use s2m_core::live::LiveOptions;
 pub use s2m_core::pipeline::{AudioInput, GenerateOptions, Model, Motion};
 pub use s2m_core::windowed::{MotionChunk, Progress, ProgressObserver, WindowOptions, local_quaternions};
 

@@ -4,6 +4,7 @@
 //! them and a missing adapter fails them. With `S2M_REQUIRE_GPU=1` (CI)
 //! `gpu_tests_run_when_required` fails when they were not asked for or no adapter exists.
 
+mod live;
 mod windowed;
 
 use std::path::PathBuf;

@@ -19,7 +19,7 @@ use ndarray_npy::WriteNpyExt;
 use s2m::core::audio::Downmix;
 use s2m::core::diffusion::SamplerKind;
 use s2m::core::export::Skeleton;
-use s2m::core::pipeline::{AudioInput, GenerateOptions, Model};
+use s2m::core::pipeline::{AudioInput, GenerateOptions, Model, Motion};
 use s2m::core::windowed::WindowOptions;
 use s2m::{Device, Generator};
 
@@ -102,6 +102,12 @@ struct GenerateArgs {
     /// a model with frame features still takes those from the speech).
     #[arg(long, conflicts_with = "style")]
     prosody: Option<PathBuf>,
+    /// Live mode: generate the file as a live stream (`s2m::LiveStream`) would, pushing 40 ms
+    /// chunks: short windows with the past pinned, the motion 0.1 s behind the audio (README
+    /// "Live mode"). What an app gets from live mode, for a preview. --steps defaults to 10;
+    /// --window, --overlap and --crossfade do not apply.
+    #[arg(long, conflicts_with = "noise")]
+    live: bool,
     /// Style reference audio (any format, up to 10 minutes): the motion takes the prosody
     /// vector of this recording while its timing comes from the speech (for a model with frame
     /// features, every frame's features are still the speech's). Without frame features this
@@ -445,13 +451,59 @@ fn generate(a: GenerateArgs) -> Result<()> {
         opts.noise_x_t = Some(x_t);
         opts.noise_z = z;
     }
+    let audio_16k = plan.html_audio(&a.audio, opts.downmix)?;
+    if a.live {
+        if a.common.steps.is_none() && matches!(opts.sampler, SamplerKind::Ddim { .. }) {
+            opts.steps = Some(LIVE_STEPS);
+        }
+        let motion = live_generate(&mut generator, &a.audio, &opts)?;
+        return plan.write(&motion, &a.audio, audio_16k.as_deref(), &skeleton);
+    }
     let bar = progress::Bar::new(a.common.quiet, &a.audio);
     opts.observer = bar.observer();
-    let audio_16k = plan.html_audio(&a.audio, opts.downmix)?;
     let motion = generator.generate(&outputs::input(&a.audio, audio_16k.as_deref()), &opts);
     bar.finish();
     let motion = motion?;
     plan.write(&motion, &a.audio, audio_16k.as_deref(), &skeleton)
+}
+
+/// DDIM steps of `generate --live` unless --steps says (BENCHMARKS.md "Live mode").
+const LIVE_STEPS: usize = 10;
+
+/// The file through a live stream in 40 ms chunks (decoded as a stream, any length).
+fn live_generate(generator: &mut Generator, audio: &Path, opts: &GenerateOptions) -> Result<Motion> {
+    use s2m::core::audio::{SAMPLE_RATE, Stream16k};
+    let mut source = Stream16k::open(audio, opts.downmix)?;
+    let mut stream = generator.live(opts, s2m::LiveOptions::default(), SAMPLE_RATE)?;
+    stream.record_windows();
+    let (mut chunks, mut buf) = (Vec::new(), Vec::new());
+    loop {
+        buf.clear();
+        if source.next_chunk(&mut buf, 640)? == 0 {
+            break;
+        }
+        chunks.extend(stream.push(&buf).with_context(|| audio.display().to_string())?);
+        if progress::interrupted() {
+            bail!("interrupted");
+        }
+    }
+    let (tail, windows) = stream
+        .finish_with_windows()
+        .with_context(|| audio.display().to_string())?;
+    chunks.extend(tail);
+    let model = generator.model();
+    let prosody = windows
+        .first()
+        .map(|w| w.prosody.clone())
+        .ok_or_else(|| anyhow::anyhow!("{}: no motion frame (audio too short)", audio.display()))?;
+    Ok(Motion {
+        data: s2m::core::windowed::collect(&chunks, opts.num_samples, model.config.motion.dim),
+        fps: model.config.motion.fps,
+        smplx_joints: model.config.motion.smplx_joints.clone(),
+        joint_names: model.config.motion.joint_names.clone(),
+        prosody,
+        windows,
+    })
 }
 
 /// `[N, 129]` → x_T only; `[K+1, N, 129]` → x_T and K step draws. Both become batch 1.

@@ -472,3 +472,41 @@ fn ctrl_c_during_a_long_generation_leaves_no_output_and_exits_130() {
         .collect();
     assert_eq!(names.len(), 2, "no temporary files left: {names:?}");
 }
+
+/// `generate --live`: the file through a live stream (40 ms pushes), every frame of the audio
+/// out (5 s at 22.05 kHz: 150 frames), finite, and not the offline windowed motion; with
+/// `--noise` it is a usage error.
+#[test]
+fn generate_live_writes_every_frame_through_a_live_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    write_wav(&d("in.wav"), 5.0, 22_050);
+    let (input, model) = (d("in.wav"), model());
+    for (out, live) in [("live.npy", true), ("offline.npy", false)] {
+        let mut args = vec!["generate", p(&input), "--model", &model, "-o"];
+        let target = d(out);
+        args.push(p(&target));
+        if live {
+            args.push("--live");
+        }
+        ok(&s2m(&args));
+    }
+    let (live, offline) = (read_npy2(&d("live.npy")), read_npy2(&d("offline.npy")));
+    assert_eq!(live.dim(), (150, 129));
+    assert!(live.iter().all(|v| v.is_finite()));
+    assert_ne!(live, offline, "--live gave the offline motion");
+    let noise = d("noise.npy");
+    std::fs::write(&noise, b"not used").unwrap();
+    let out = s2m(&[
+        "generate",
+        p(&input),
+        "--model",
+        &model,
+        "-o",
+        p(&d("x.npy")),
+        "--live",
+        "--noise",
+        p(&noise),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -30,8 +30,10 @@
 //! the window's x_T and step noise, as in `windowed`.
 //!
 //! A stall (no speech for a while): [`LiveStreamer::push_silence`] advances the stream over
-//! digital silence, which the model answers with calm motion continuing from the last frame;
-//! when speech resumes, the next window pins that motion, so there is no jump.
+//! digital silence. The prosody vector is not re-read from silence (it keeps the speaker's
+//! last style), and over half a second of silence the shown motion is damped toward the last
+//! shown frame (`idle_gain`, ramped in and out), so the figure settles into its pose and keeps
+//! breathing; when speech resumes, the next window pins that motion, so there is no jump.
 //!
 //! Memory is bounded: the audio of one window (or `context`, whichever is longer) and one
 //! window of motion.
@@ -46,11 +48,18 @@ use crate::error::{Error, Result};
 use crate::model::{Model, denormalise};
 use crate::noise;
 use crate::options::{GenerateOptions, check_options};
-use crate::windowed::{MotionChunk, WINDOW_SEED_STRIDE};
+use crate::windowed::{MotionChunk, SampledWindow, WINDOW_SEED_STRIDE};
+
+/// Audio since the last prosody vector quieter than this RMS (−70 dBFS) is silence: the
+/// previous vector is kept.
+const SILENCE_RMS: f64 = 3.2e-4;
+
+/// How fast the idle gain moves between 1 and `idle_gain`, per frame.
+const IDLE_RAMP: f32 = 0.05;
 
 /// Live-mode settings, in motion frames (30 fps). `Default` is the measured choice
 /// (BENCHMARKS.md "Live mode"): 2 s windows, a 0.2 s hop, a 0.1 s look-ahead.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LiveOptions {
     /// Frames per sampled window (W), pinned past included; ≤ the model's `max_frames`.
     pub window: usize,
@@ -64,6 +73,9 @@ pub struct LiveOptions {
     pub context: usize,
     /// Frames between two prosody vectors.
     pub prosody_every: usize,
+    /// Over silence (a stall), the fraction of the way each shown frame moves from the last
+    /// one to the model's (1: no idle damping).
+    pub idle_gain: f32,
 }
 
 impl Default for LiveOptions {
@@ -75,6 +87,7 @@ impl Default for LiveOptions {
             crossfade: 3,
             context: 120,
             prosody_every: 30,
+            idle_gain: 0.2,
         }
     }
 }
@@ -101,6 +114,9 @@ impl LiveOptions {
                 "crossfade {} frames is longer than the look-ahead ({}) it blends from",
                 self.crossfade, self.lookahead
             ));
+        }
+        if !(self.idle_gain > 0.0 && self.idle_gain <= 1.0) {
+            return bad(format!("idle gain {} must be in (0, 1]", self.idle_gain));
         }
         if self.context == 0 || self.prosody_every == 0 {
             return bad("context and prosody_every must be at least one frame".into());
@@ -134,6 +150,10 @@ pub struct LiveStreamer<M: Borrow<Model>> {
     prosody: Option<(Array1<f32>, usize)>,
     window: u64,
     done: bool,
+    /// The idle gain in use (1: speech; `idle_gain` over silence).
+    gain: f32,
+    /// Every window sampled so far, when asked for ([`LiveStreamer::record_windows`]).
+    sampled: Option<Vec<SampledWindow>>,
 }
 
 impl<M: Borrow<Model>> LiveStreamer<M> {
@@ -165,6 +185,8 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             prosody: None,
             window: 0,
             done: false,
+            gain: 1.0,
+            sampled: None,
             model,
         })
     }
@@ -177,6 +199,13 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
     /// The live settings.
     pub fn options(&self) -> LiveOptions {
         self.live
+    }
+
+    /// Keep every sampled window's frames and prosody vector from now on (for a whole file's
+    /// [`crate::pipeline::Motion::windows`]; off by default, so a live stream's memory stays
+    /// bounded), and return those kept so far.
+    pub fn record_windows(&mut self) -> Vec<SampledWindow> {
+        self.sampled.replace(Vec::new()).unwrap_or_default()
     }
 
     /// Frames emitted so far.
@@ -279,19 +308,37 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
         if stale && self.opts.prosody.is_none() {
             let from = self.sample_index(end.saturating_sub(self.live.context));
             let to = self.sample_index(end);
-            let e = model.prosody(&self.audio[from..to])?;
-            self.prosody = Some((e, end));
+            let ctx = &self.audio[from..to];
+            // Silence since the last vector (a stall) keeps the speaker's style: the vector of
+            // silent audio is far from any speech the model trained on.
+            let recent = &self.audio[self.sample_index(end.saturating_sub(self.live.prosody_every))..to];
+            let rms =
+                (recent.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / recent.len().max(1) as f64).sqrt();
+            match self.prosody.take() {
+                Some((e, _)) if rms < SILENCE_RMS => self.prosody = Some((e, end)),
+                _ => self.prosody = Some((model.prosody(ctx)?, end)),
+            }
         }
         let override_e = self.opts.prosody.as_ref().or(self.prosody.as_ref().map(|(e, _)| e));
         let (a, z) = (self.sample_index(start), self.sample_index(end));
         let cond = model.condition(&self.audio[a..z], frames, override_e)?;
+        if let Some(sampled) = &mut self.sampled {
+            sampled.push(SampledWindow {
+                start,
+                end,
+                prosody: cond.prosody.clone(),
+            });
+        }
         let frame_batch = cond.frame_batch(b)?;
         let rows = cond
             .prosody
             .broadcast((b, cond.prosody.len()))
             .ok_or_else(|| Error::Internal("prosody broadcast".into()))?
             .to_owned();
-        let seed = self.opts.seed.wrapping_add(self.window.wrapping_mul(WINDOW_SEED_STRIDE));
+        let seed = self
+            .opts
+            .seed
+            .wrapping_add(self.window.wrapping_mul(WINDOW_SEED_STRIDE));
         let noise = Noise::from_seed(seed);
         let seam = if pinned > 0 {
             let at = start - self.past_start;
@@ -342,6 +389,32 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             let mut cur = x0.slice_mut(s![.., pinned + i, ..]);
             cur.zip_mut_with(&old, |n, &o| *n = o + w * (*n - o));
         }
+        // Idle: over silence, each shown frame moves only `idle_gain` of the way from the last
+        // shown frame to the model's, so the figure settles and breathes instead of gesturing;
+        // the gain ramps by IDLE_RAMP a frame, so leaving and entering idle has no jump.
+        for i in 0..new {
+            let f = self.emitted + i;
+            let target = if self.silent_at(f) { self.live.idle_gain } else { 1.0 };
+            self.gain = if self.gain < target {
+                (self.gain + IDLE_RAMP).min(target)
+            } else {
+                (self.gain - IDLE_RAMP).max(target)
+            };
+            if self.gain < 1.0 {
+                let last = if i == 0 {
+                    self.past
+                        .slice(s![.., self.past.dim().1.saturating_sub(1).., ..])
+                        .to_owned()
+                } else {
+                    x0.slice(s![.., pinned + i - 1..pinned + i, ..]).to_owned()
+                };
+                if last.dim().1 == 1 {
+                    let g = self.gain;
+                    let mut cur = x0.slice_mut(s![.., pinned + i..pinned + i + 1, ..]);
+                    cur.zip_mut_with(&last, |n, &o| *n = o + g * (*n - o));
+                }
+            }
+        }
         let out = x0.slice(s![.., pinned..pinned + new, ..]).to_owned();
         self.ahead = x0.slice(s![.., pinned + new.., ..]).to_owned();
         // The past the next windows pin: the last W frames shown.
@@ -377,6 +450,15 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             )));
         }
         emit(MotionChunk { start: first, data })
+    }
+
+    /// Whether the half second of audio up to the end of frame `f` is silence (a stall).
+    fn silent_at(&self, f: usize) -> bool {
+        let (a, z) = (self.sample_index(f.saturating_sub(14)), self.sample_index(f + 1));
+        let x = &self.audio[a..z];
+        !x.is_empty()
+            && x.iter().map(|&v| f64::from(v) * f64::from(v)).sum::<f64>() / (x.len() as f64)
+                < SILENCE_RMS * SILENCE_RMS
     }
 
     /// Index into `audio` of motion frame `f`'s first sample (clamped to what is held).
@@ -425,6 +507,7 @@ mod tests {
             crossfade: 2,
             context: 40,
             prosody_every: 10,
+            ..LiveOptions::default()
         }
     }
 
@@ -438,8 +521,11 @@ mod tests {
     impl Sampler for Spy {
         fn sample(&mut self, req: &SampleRequest<'_>) -> Result<Array3<f32>> {
             let k = self.calls.len() as f32;
-            self.calls.push((req.frames, req.inpaint.as_ref().map(|i| i.known.to_owned())));
-            Ok(Array3::from_shape_fn((req.batch(), req.frames, 129), |(_, j, _)| k + j as f32 / 100.0))
+            self.calls
+                .push((req.frames, req.inpaint.as_ref().map(|i| i.known.to_owned())));
+            Ok(Array3::from_shape_fn((req.batch(), req.frames, 129), |(_, j, _)| {
+                k + j as f32 / 100.0
+            }))
         }
     }
 
@@ -520,7 +606,11 @@ mod tests {
             let pinned = known.as_ref().map_or(0, |a| a.dim().1);
             let start = emitted - pinned;
             let new = if k < pushed_calls { lo.hop } else { frames - pinned };
-            assert_eq!(start, (emitted + frames - pinned).saturating_sub(lo.window), "window {k} start");
+            assert_eq!(
+                start,
+                (emitted + frames - pinned).saturating_sub(lo.window),
+                "window {k} start"
+            );
             if k < pushed_calls {
                 assert_eq!(*frames, pinned + lo.hop + lo.lookahead, "window {k} length");
             }
@@ -532,7 +622,10 @@ mod tests {
                     .zip(shown.iter())
                     .map(|(a, b)| (a - b).abs())
                     .fold(0.0f32, f32::max);
-                assert!(worst <= 1e-4, "window {k}: pinned frames differ from those shown by {worst}");
+                assert!(
+                    worst <= 1e-4,
+                    "window {k}: pinned frames differ from those shown by {worst}"
+                );
             }
             let c = if prev.is_some() { lo.crossfade.min(new) } else { 0 };
             for i in 0..new {
@@ -546,7 +639,10 @@ mod tests {
                     _ => mine,
                 };
                 let got = out[[f, 7]];
-                assert!((got - want).abs() <= 1e-4, "window {k}, frame {f}: {got}, expected {want}");
+                assert!(
+                    (got - want).abs() <= 1e-4,
+                    "window {k}, frame {f}: {got}, expected {want}"
+                );
             }
             prev = Some((k, start));
             emitted += new;
@@ -583,13 +679,63 @@ mod tests {
             Ok(())
         })
         .unwrap();
-        assert!(spy.calls.len() < 120 / lo.hop, "{} windows for 120 frames", spy.calls.len());
+        assert!(
+            spy.calls.len() < 120 / lo.hop,
+            "{} windows for 120 frames",
+            spy.calls.len()
+        );
         st.finish(&mut spy, &mut |c| {
             n += c.data.dim().1;
             Ok(())
         })
         .unwrap();
         assert_eq!(n, 120);
+    }
+
+    /// A stall: over silence the shown motion is damped (mean frame-to-frame jump after the
+    /// ramp < half the speaking one), and neither entering nor leaving it jumps (worst jump
+    /// within ±0.5 s of either edge ≤ the worst while speaking), on the real sampler.
+    #[test]
+    fn a_stall_settles_and_resumes_without_a_jump() {
+        let m = model();
+        let lo = live();
+        let mut sampler = CpuSampler::new(&m.denoiser);
+        let opts = GenerateOptions {
+            steps: Some(3),
+            ..GenerateOptions::default()
+        };
+        let mut st = LiveStreamer::new(&m, &opts, lo).unwrap();
+        let mut chunks = Vec::new();
+        let speech = speech(16_000 * 2);
+        let mut emit = |c: MotionChunk| {
+            chunks.push(c);
+            Ok(())
+        };
+        for piece in speech.chunks(640) {
+            st.push(piece, &mut sampler, &mut emit).unwrap();
+        }
+        st.push_silence(16_000 * 2, &mut sampler, &mut emit).unwrap();
+        for piece in speech.chunks(640) {
+            st.push(piece, &mut sampler, &mut emit).unwrap();
+        }
+        st.finish(&mut sampler, &mut emit).unwrap();
+        let x = crate::windowed::collect(&chunks, 1, 129)
+            .index_axis(Axis(0), 0)
+            .to_owned();
+        assert_eq!(x.nrows(), 180);
+        let jump = |f: usize| -> f32 { (&x.row(f + 1) - &x.row(f)).mapv(|v| v * v).sum().sqrt() };
+        let mean = |r: std::ops::Range<usize>| r.clone().map(jump).sum::<f32>() / r.len() as f32;
+        let worst = |r: std::ops::Range<usize>| r.map(jump).fold(0.0f32, f32::max);
+        let (speaking, idle) = (mean(5..55), mean(90..118));
+        assert!(
+            idle < 0.5 * speaking,
+            "idle jumps {idle} against {speaking} while speaking"
+        );
+        let bar = worst(5..55).max(worst(125..175));
+        for (edge, name) in [(60, "entering"), (120, "leaving")] {
+            let w = worst(edge - 15..edge + 15);
+            assert!(w <= bar, "{name} the stall: worst jump {w}, speaking {bar}");
+        }
     }
 
     #[test]
@@ -599,8 +745,22 @@ mod tests {
         for (lo, want) in [
             (LiveOptions { hop: 0, ..live() }, "hop must be"),
             (LiveOptions { window: 1000, ..live() }, "over the model's"),
-            (LiveOptions { hop: 15, lookahead: 5, ..live() }, "shorter than the window"),
+            (
+                LiveOptions {
+                    hop: 15,
+                    lookahead: 5,
+                    ..live()
+                },
+                "shorter than the window",
+            ),
             (LiveOptions { crossfade: 4, ..live() }, "longer than the look-ahead"),
+            (
+                LiveOptions {
+                    idle_gain: 0.0,
+                    ..live()
+                },
+                "idle gain",
+            ),
         ] {
             let e = LiveStreamer::new(&m, &opts, lo).unwrap_err().to_string();
             assert!(e.contains(want), "{e}");
