@@ -14,6 +14,8 @@
 
 use std::path::PathBuf;
 
+use s2m_core::testing::riff;
+
 use serde_json::{Map, Value, json};
 
 /// Where the fixtures are.
@@ -602,23 +604,6 @@ fn patch32(mut b: Vec<u8>, at: usize, v: u32) -> Vec<u8> {
 
 fn patch16(mut b: Vec<u8>, at: usize, v: u16) -> Vec<u8> {
     b[at..at + 2].copy_from_slice(&v.to_le_bytes());
-    b
-}
-
-/// A RIFF/WAVE file of these chunks (each padded to an even size, the RIFF size right).
-fn riff(chunks: &[(&[u8; 4], Vec<u8>)]) -> Vec<u8> {
-    let mut body = b"WAVE".to_vec();
-    for (id, data) in chunks {
-        body.extend_from_slice(*id);
-        body.extend_from_slice(&(data.len() as u32).to_le_bytes());
-        body.extend_from_slice(data);
-        if data.len() % 2 == 1 {
-            body.push(0);
-        }
-    }
-    let mut b = b"RIFF".to_vec();
-    b.extend_from_slice(&(body.len() as u32).to_le_bytes());
-    b.extend(body);
     b
 }
 

@@ -46,9 +46,8 @@ use crate::audio;
 use crate::diffusion::{Inpaint, Noise, SampleRequest, Sampler, SpacedSchedule};
 use crate::error::{Error, Result};
 use crate::model::{Model, denormalise};
-use crate::noise;
 use crate::options::{GenerateOptions, check_options};
-use crate::windowed::{MotionChunk, SampledWindow, WINDOW_SEED_STRIDE};
+use crate::windowed::{MotionChunk, SampledWindow, WINDOW_SEED_STRIDE, check_sampled, seam_noise};
 
 /// Audio since the last prosody vector quieter than this RMS (−70 dBFS) is silence: the
 /// previous vector is kept.
@@ -343,13 +342,7 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
         let seam = if pinned > 0 {
             let at = start - self.past_start;
             let known = self.past.slice(s![.., at..at + pinned, ..]).to_owned();
-            let mut eps = Array3::<f32>::zeros((b, pinned, dim));
-            for (i, mut e) in eps.axis_iter_mut(Axis(0)).enumerate() {
-                let buf = e
-                    .as_slice_mut()
-                    .ok_or_else(|| Error::Internal("non-contiguous buffer".into()))?;
-                noise::fill_normals(noise::stream_seed(seed, i), ((k + 1) * frames * dim) as u64, buf);
-            }
+            let eps = seam_noise(seed, b, pinned, (k + 1) * frames * dim, dim)?;
             Some((known, eps))
         } else {
             None
@@ -369,18 +362,11 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             frame_features: frame_batch.as_ref().map(|f| f.view()),
         };
         let mut x0 = sampler.sample(&req)?;
-        if x0.dim() != (b, frames, dim) {
-            return Err(Error::Internal(format!(
-                "sampler returned {:?}, expected [{b}, {frames}, {dim}]",
-                x0.shape()
-            )));
-        }
-        if let Some(i) = x0.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite(format!(
-                "live window {} (frames {start}..{end}): sampled value {i} is not finite",
-                self.window
-            )));
-        }
+        check_sampled(
+            &x0,
+            (b, frames, dim),
+            &format!("live window {} (frames {start}..{end})", self.window),
+        )?;
         // Blend the first emitted frames from the previous window's look-ahead prediction.
         let c = self.live.crossfade.min(self.ahead.dim().1).min(new);
         for i in 0..c {
@@ -467,13 +453,11 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
     }
 
     fn frames_of(&self, n16: u64) -> usize {
-        let fps = u128::from(self.model.borrow().config.motion.fps);
-        (u128::from(n16) * fps / u128::from(audio::SAMPLE_RATE)) as usize
+        crate::windowed::frames_of(n16, self.model.borrow())
     }
 
     fn sample_of(&self, f: usize) -> u64 {
-        let fps = u128::from(self.model.borrow().config.motion.fps);
-        (f as u128 * u128::from(audio::SAMPLE_RATE) / fps) as u64
+        crate::windowed::sample_of(f, self.model.borrow())
     }
 }
 

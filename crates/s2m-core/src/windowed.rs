@@ -313,15 +313,7 @@ impl<M: Borrow<Model>> Streamer<M> {
                 let known =
                     p.x0.slice(s![.., start - p.start..start - p.start + pinned, ..])
                         .to_owned();
-                let mut eps = Array3::<f32>::zeros((b, pinned, dim));
-                for (i, mut e) in eps.axis_iter_mut(Axis(0)).enumerate() {
-                    let buf = e
-                        .as_slice_mut()
-                        .ok_or_else(|| Error::Internal("non-contiguous buffer".into()))?;
-                    // After the sample's x_T and step-noise rows in its stream.
-                    let offset = ((k + 1) * frames * dim) as u64;
-                    noise::fill_normals(noise::stream_seed(seed, i), offset, buf);
-                }
+                let eps = seam_noise(seed, b, pinned, (k + 1) * frames * dim, dim)?;
                 Some((known, eps))
             }
             None => None,
@@ -349,18 +341,11 @@ impl<M: Borrow<Model>> Streamer<M> {
             frame_features: frame_batch.as_ref().map(|f| f.view()),
         };
         let mut x0 = sampler.sample(&req)?;
-        if x0.dim() != (b, frames, dim) {
-            return Err(Error::Internal(format!(
-                "sampler returned {:?}, expected [{b}, {frames}, {dim}]",
-                x0.shape()
-            )));
-        }
-        if let Some(i) = x0.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite(format!(
-                "window {window} (frames {start}..{end}): sampled value {i} is {}",
-                x0.iter().nth(i).copied().unwrap_or(f32::NAN)
-            )));
-        }
+        check_sampled(
+            &x0,
+            (b, frames, dim),
+            &format!("window {window} (frames {start}..{end})"),
+        )?;
         // Crossfade the last C shared frames from the previous window into this one (the module
         // docs' formula), then emit.
         if let Some(p) = &self.prev {
@@ -457,8 +442,38 @@ impl StepObserver for WindowStep<'_> {
     }
 }
 
+/// The pinned frames' forward noise `[b, pinned, dim]`: sample i's stream of `seed` from
+/// value `offset` on (after its x_T and step noise), shared by `windowed` and `live`.
+pub(crate) fn seam_noise(seed: u64, b: usize, pinned: usize, offset: usize, dim: usize) -> Result<Array3<f32>> {
+    let mut eps = Array3::<f32>::zeros((b, pinned, dim));
+    for (i, mut e) in eps.axis_iter_mut(Axis(0)).enumerate() {
+        let buf = e
+            .as_slice_mut()
+            .ok_or_else(|| Error::Internal("non-contiguous buffer".into()))?;
+        noise::fill_normals(noise::stream_seed(seed, i), offset as u64, buf);
+    }
+    Ok(eps)
+}
+
+/// A sampler's output has the asked shape and only finite values; `what` names the window.
+pub(crate) fn check_sampled(x0: &Array3<f32>, shape: (usize, usize, usize), what: &str) -> Result<()> {
+    if x0.dim() != shape {
+        return Err(Error::Internal(format!(
+            "sampler returned {:?}, expected {shape:?}",
+            x0.shape()
+        )));
+    }
+    if let Some(i) = x0.iter().position(|v| !v.is_finite()) {
+        return Err(Error::NonFinite(format!(
+            "{what}: sampled value {i} is {}",
+            x0.iter().nth(i).copied().unwrap_or(f32::NAN)
+        )));
+    }
+    Ok(())
+}
+
 /// Motion frames of `n16` samples at 16 kHz.
-fn frames_of(n16: u64, model: &Model) -> usize {
+pub(crate) fn frames_of(n16: u64, model: &Model) -> usize {
     (u128::from(n16) * u128::from(model.config.motion.fps) / u128::from(audio::SAMPLE_RATE)) as usize
 }
 

@@ -158,6 +158,16 @@ def ddpm_step(sched: Schedule, j: int, x0_hat: Tensor, x_t: Tensor, z: Tensor) -
     return mean + nonzero * torch.exp(0.5 * logvar) * z
 
 
+def step(sampler: str, sched: Schedule, j: int, x0_hat: Tensor, x_t: Tensor, z: Tensor,
+         eta: float) -> Tensor:
+    """One reverse step of `sampler` ("ddpm" or "ddim", with `eta`) at spaced step j."""
+    if sampler == "ddpm":
+        return ddpm_step(sched, j, x0_hat, x_t, z)
+    if sampler == "ddim":
+        return ddim_step(sched, j, x0_hat, x_t, z, eta)
+    raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
+
+
 def ddim_step(
     sched: Schedule, j: int, x0_hat: Tensor, x_t: Tensor, z: Tensor, eta: float
 ) -> Tensor:
@@ -199,12 +209,7 @@ def sample(
         with torch.no_grad():
             x0_hat = denoise(x, t)
         z = noise[:, 1 + i]
-        if sampler == "ddpm":
-            x = ddpm_step(sched, j, x0_hat, x, z)
-        elif sampler == "ddim":
-            x = ddim_step(sched, j, x0_hat, x, z, eta)
-        else:
-            raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
+        x = step(sampler, sched, j, x0_hat, x, z, eta)
         if trace is not None:
             trace.append(x0_hat)
     return x[0] if single else x

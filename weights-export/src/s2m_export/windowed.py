@@ -59,7 +59,7 @@ from torch import Tensor
 
 from . import frame_features as ff
 from . import noise as portable_noise
-from .diffusion import Schedule, ddim_step, ddpm_step
+from .diffusion import Schedule, step
 from .mdm import guided
 
 SAMPLE_RATE = 16000
@@ -192,12 +192,7 @@ def sample_inpainted(denoise, sched: Schedule, noise: Tensor, sampler: str = "dd
         t = torch.full((x.shape[0],), int(sched.timesteps[j]), dtype=torch.int64)
         x0_hat = denoise(x, t)
         z = noise[:, 1 + i].float()
-        if sampler == "ddpm":
-            x = ddpm_step(sched, j, x0_hat, x, z)
-        elif sampler == "ddim":
-            x = ddim_step(sched, j, x0_hat, x, z, eta)
-        else:
-            raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
+        x = step(sampler, sched, j, x0_hat, x, z, eta)
     return x
 
 

@@ -618,21 +618,9 @@ mod tests {
         assert!(read_wav_bytes(&b, Downmix::Average).is_err());
     }
 
-    /// A RIFF/WAVE file of these chunks, each padded to an even size (the RIFF size right).
+    /// `testing::riff` with the chunk bodies as slices (so literals of any length mix).
     fn riff(chunks: &[(&[u8; 4], &[u8])]) -> Vec<u8> {
-        let mut body = b"WAVE".to_vec();
-        for (id, data) in chunks {
-            body.extend_from_slice(*id);
-            body.extend_from_slice(&(data.len() as u32).to_le_bytes());
-            body.extend_from_slice(data);
-            if data.len() % 2 == 1 {
-                body.push(0);
-            }
-        }
-        let mut b = b"RIFF".to_vec();
-        b.extend_from_slice(&(body.len() as u32).to_le_bytes());
-        b.extend(body);
-        b
+        crate::testing::riff(chunks)
     }
 
     /// Layouts hound 3.5 mis-reads (an odd chunk's pad byte, a fact chunk longer than 4

@@ -467,23 +467,6 @@ fn riff_chunks(b: &[u8]) -> Vec<([u8; 4], Vec<u8>)> {
     out
 }
 
-/// A RIFF/WAVE file of these chunks, each padded to an even size (the RIFF size right).
-fn riff(chunks: &[([u8; 4], Vec<u8>)]) -> Vec<u8> {
-    let mut body = b"WAVE".to_vec();
-    for (id, data) in chunks {
-        body.extend_from_slice(id);
-        body.extend_from_slice(&(data.len() as u32).to_le_bytes());
-        body.extend_from_slice(data);
-        if data.len() % 2 == 1 {
-            body.push(0);
-        }
-    }
-    let mut b = b"RIFF".to_vec();
-    b.extend_from_slice(&(body.len() as u32).to_le_bytes());
-    b.extend(body);
-    b
-}
-
 /// The WAV encodings symphonia reads (A-law, µ-law, IMA and MS ADPCM, 64-bit float) in legal
 /// layouts symphonia's own reader refuses — a `fact` chunk longer than 4 bytes ("malformed fact
 /// chunk"), a `LIST` whose odd sub-chunk has no pad byte inside it ("chunk length exceeds
@@ -517,7 +500,8 @@ fn symphonia_wavs_in_every_chunk_layout_decode_as_the_plain_file() {
         ];
         for (k, layout) in layouts.iter().enumerate() {
             let p = dir.path().join(format!("{k}-{name}"));
-            std::fs::write(&p, riff(layout)).unwrap();
+            let chunks: Vec<(&[u8; 4], &[u8])> = layout.iter().map(|(id, d)| (id, d.as_slice())).collect();
+            std::fs::write(&p, s2m_core::testing::riff(&chunks)).unwrap();
             let got = audio::read_audio(&p, Downmix::Average).unwrap_or_else(|e| panic!("{name} layout {k}: {e}"));
             assert_eq!(got.sample_rate, want.sample_rate, "{name} layout {k}");
             assert_eq!(got.samples.len(), want.samples.len(), "{name} layout {k}: frame count");
