@@ -424,6 +424,25 @@ pub fn random_ecapa(cfg: EcapaConfig, seed: u64) -> EcapaTdnn {
     }
 }
 
+/// A RIFF/WAVE file of these chunks, each padded to an even size, the RIFF size right (for
+/// tests that lay out WAV chunks by hand).
+pub fn riff<D: AsRef<[u8]>>(chunks: &[(&[u8; 4], D)]) -> Vec<u8> {
+    let mut body = b"WAVE".to_vec();
+    for (id, data) in chunks {
+        let data = data.as_ref();
+        body.extend_from_slice(*id);
+        body.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        body.extend_from_slice(data);
+        if data.len() % 2 == 1 {
+            body.push(0);
+        }
+    }
+    let mut b = b"RIFF".to_vec();
+    b.extend_from_slice(&(body.len() as u32).to_le_bytes());
+    b.extend(body);
+    b
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -494,23 +513,4 @@ mod tests {
     fn nan_never_passes() {
         assert_close("x", &[f32::NAN], &[0.0], &[1], Tolerance::abs(1.0));
     }
-}
-
-/// A RIFF/WAVE file of these chunks, each padded to an even size, the RIFF size right (for
-/// tests that lay out WAV chunks by hand).
-pub fn riff<D: AsRef<[u8]>>(chunks: &[(&[u8; 4], D)]) -> Vec<u8> {
-    let mut body = b"WAVE".to_vec();
-    for (id, data) in chunks {
-        let data = data.as_ref();
-        body.extend_from_slice(*id);
-        body.extend_from_slice(&(data.len() as u32).to_le_bytes());
-        body.extend_from_slice(data);
-        if data.len() % 2 == 1 {
-            body.push(0);
-        }
-    }
-    let mut b = b"RIFF".to_vec();
-    b.extend_from_slice(&(body.len() as u32).to_le_bytes());
-    b.extend(body);
-    b
 }
