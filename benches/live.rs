@@ -119,7 +119,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 10,
             ),
             ("window 30", LiveOptions { window: 30, ..d }, 10),
-            ("window 90", LiveOptions { window: 90, ..d }, 10),
+            ("window 60", LiveOptions { window: 60, ..d }, 10),
         ]);
     }
     for (name, lo, steps) in &settings {

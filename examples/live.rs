@@ -76,7 +76,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         steps: Some(steps),
         ..GenerateOptions::default()
     };
-    let live = LiveOptions::default();
+    let live = LiveOptions::for_model(&model);
     let mut sampler = CpuSampler::new(&model.denoiser);
     let total = a16.len() as f64 / 16_000.0;
     let mut err = std::io::stderr();

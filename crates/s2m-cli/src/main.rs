@@ -474,7 +474,8 @@ const LIVE_STEPS: usize = 10;
 fn live_generate(generator: &mut Generator, audio: &Path, opts: &GenerateOptions) -> Result<Motion> {
     use s2m::core::audio::{SAMPLE_RATE, Stream16k};
     let mut source = Stream16k::open(audio, opts.downmix)?;
-    let mut stream = generator.live(opts, s2m::LiveOptions::default(), SAMPLE_RATE)?;
+    let live = s2m::LiveOptions::for_model(generator.model());
+    let mut stream = generator.live(opts, live, SAMPLE_RATE)?;
     stream.record_windows();
     let (mut chunks, mut buf) = (Vec::new(), Vec::new());
     loop {

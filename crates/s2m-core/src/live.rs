@@ -57,7 +57,7 @@ const SILENCE_RMS: f64 = 3.2e-4;
 const IDLE_RAMP: f32 = 0.05;
 
 /// Live-mode settings, in motion frames (30 fps). `Default` is the measured choice
-/// (BENCHMARKS.md "Live mode"): 2 s windows, a 0.2 s hop, a 0.1 s look-ahead.
+/// (BENCHMARKS.md "Live mode"): 3 s windows, a 0.2 s hop, a 0.1 s look-ahead.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LiveOptions {
     /// Frames per sampled window (W), pinned past included; ≤ the model's `max_frames`.
@@ -80,7 +80,7 @@ pub struct LiveOptions {
 impl Default for LiveOptions {
     fn default() -> Self {
         Self {
-            window: 60,
+            window: 90,
             hop: 6,
             lookahead: 3,
             crossfade: 3,
@@ -92,6 +92,15 @@ impl Default for LiveOptions {
 }
 
 impl LiveOptions {
+    /// The defaults, with the window shortened to the model's `max_frames` when that is less.
+    pub fn for_model(model: &Model) -> Self {
+        let d = Self::default();
+        Self {
+            window: d.window.min(model.config.motion.max_frames),
+            ..d
+        }
+    }
+
     /// Check these settings against `model`, with an error naming the value.
     pub fn check(&self, model: &Model) -> Result<()> {
         let max = model.config.motion.max_frames;
