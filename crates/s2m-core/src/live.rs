@@ -731,6 +731,25 @@ mod tests {
         }
     }
 
+    /// Bad audio is an error, never a panic: non-finite samples, and a push after finish.
+    #[test]
+    fn bad_audio_is_an_error() {
+        let m = model();
+        let mut sampler = CpuSampler::new(&m.denoiser);
+        let mut st = LiveStreamer::new(&m, &GenerateOptions::default(), live()).unwrap();
+        let mut audio = speech(16_000);
+        audio[5_000] = f32::NAN;
+        let e = st.push(&audio, &mut sampler, &mut |_| Ok(())).unwrap_err();
+        assert!(e.to_string().contains("audio sample 5000 (16 kHz) is NaN"), "{e}");
+        let mut st = LiveStreamer::new(&m, &GenerateOptions::default(), live()).unwrap();
+        st.finish(&mut sampler, &mut |_| Ok(())).unwrap_err();
+        let mut st = LiveStreamer::new(&m, &GenerateOptions::default(), live()).unwrap();
+        st.push(&speech(8_000), &mut sampler, &mut |_| Ok(())).unwrap();
+        st.finish(&mut sampler, &mut |_| Ok(())).unwrap();
+        let e = st.push(&speech(100), &mut sampler, &mut |_| Ok(())).unwrap_err();
+        assert!(e.to_string().contains("push after finish"), "{e}");
+    }
+
     #[test]
     fn bad_settings_are_errors_naming_the_value() {
         let m = model();
