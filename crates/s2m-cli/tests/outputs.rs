@@ -16,6 +16,17 @@ fn s2m(args: &[&str]) -> Output {
         .expect("spawn s2m")
 }
 
+/// `s2m generate AUDIO --model <fixture> -o OUT… EXTRA…`.
+fn generate_to(audio: &Path, outs: &[&Path], extra: &[&str]) -> Output {
+    let model = model();
+    let mut args = vec!["generate", p(audio), "--model", &model];
+    for o in outs {
+        args.extend(["-o", p(o)]);
+    }
+    args.extend(extra);
+    s2m(&args)
+}
+
 fn model() -> String {
     fixtures_dir().join("model_tiny.safetensors").display().to_string()
 }
@@ -233,14 +244,8 @@ fn an_html_preview_decodes_once_and_changes_no_motion() {
     let dir = tempfile::tempdir().unwrap();
     let d = |n: &str| dir.path().join(n);
     write_wav(&d("in.wav"), 5.0, 22_050);
-    let (input, model) = (d("in.wav"), model());
-    let run = |outs: &[&Path]| {
-        let mut args = vec!["generate", p(&input), "--model", &model, "--steps", "2"];
-        for o in outs {
-            args.extend(["-o", p(o)]);
-        }
-        ok(&s2m(&args));
-    };
+    let input = d("in.wav");
+    let run = |outs: &[&Path]| ok(&generate_to(&input, outs, &["--steps", "2"]));
     run(&[&d("alone.npy")]);
     run(&[&d("with.npy"), &d("with.html")]);
     let (alone, with) = (read_npy2(&d("alone.npy")), read_npy2(&d("with.npy")));
@@ -283,18 +288,7 @@ fn an_html_preview_of_too_long_audio_is_refused_before_any_work() {
     wav.extend_from_slice(&claimed.to_le_bytes());
     wav.extend((0..rate).flat_map(|i| (((i as f32 * 0.05).sin() * 8000.0) as i16).to_le_bytes()));
     std::fs::write(d("long.wav"), &wav).unwrap();
-    let out = s2m(&[
-        "generate",
-        p(&d("long.wav")),
-        "--model",
-        &model(),
-        "--steps",
-        "2",
-        "-o",
-        p(&d("m.npy")),
-        "-o",
-        p(&d("m.html")),
-    ]);
+    let out = generate_to(&d("long.wav"), &[&d("m.npy"), &d("m.html")], &["--steps", "2"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");
     assert!(stderr.contains("1860 s is over the 1800 s limit"), "stderr: {stderr}");
@@ -481,32 +475,15 @@ fn generate_live_writes_every_frame_through_a_live_stream() {
     let dir = tempfile::tempdir().unwrap();
     let d = |n: &str| dir.path().join(n);
     write_wav(&d("in.wav"), 5.0, 22_050);
-    let (input, model) = (d("in.wav"), model());
-    for (out, live) in [("live.npy", true), ("offline.npy", false)] {
-        let mut args = vec!["generate", p(&input), "--model", &model, "-o"];
-        let target = d(out);
-        args.push(p(&target));
-        if live {
-            args.push("--live");
-        }
-        ok(&s2m(&args));
-    }
+    let input = d("in.wav");
+    ok(&generate_to(&input, &[&d("live.npy")], &["--live"]));
+    ok(&generate_to(&input, &[&d("offline.npy")], &[]));
     let (live, offline) = (read_npy2(&d("live.npy")), read_npy2(&d("offline.npy")));
     assert_eq!(live.dim(), (150, 129));
     assert!(live.iter().all(|v| v.is_finite()));
     assert_ne!(live, offline, "--live gave the offline motion");
     let noise = d("noise.npy");
     std::fs::write(&noise, b"not used").unwrap();
-    let out = s2m(&[
-        "generate",
-        p(&input),
-        "--model",
-        &model,
-        "-o",
-        p(&d("x.npy")),
-        "--live",
-        "--noise",
-        p(&noise),
-    ]);
+    let out = generate_to(&input, &[&d("x.npy")], &["--live", "--noise", p(&noise)]);
     assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
 }
