@@ -47,7 +47,7 @@ use crate::diffusion::{Inpaint, Noise, SampleRequest, Sampler, SpacedSchedule};
 use crate::error::{Error, Result};
 use crate::model::{Model, denormalise};
 use crate::options::{GenerateOptions, check_options};
-use crate::windowed::{MotionChunk, SampledWindow, WINDOW_SEED_STRIDE, check_sampled, seam_noise};
+use crate::windowed::{MotionChunk, Pushed, SampledWindow, WINDOW_SEED_STRIDE, check_sampled, seam_noise};
 
 /// Audio since the last prosody vector quieter than this RMS (−70 dBFS) is silence: the
 /// previous vector is kept.
@@ -142,10 +142,8 @@ pub struct LiveStreamer<M: Borrow<Model>> {
     live: LiveOptions,
     schedule: SpacedSchedule,
     guidance: f32,
-    /// 16 kHz samples from sample `origin` on.
-    audio: Vec<f32>,
-    origin: u64,
-    pushed: u64,
+    /// The 16 kHz audio pushed so far (what is still needed of it).
+    audio: Pushed,
     /// Frames emitted so far.
     emitted: usize,
     /// Normalised emitted motion `[B, n, 129]` for frames `[past_start, emitted)` (≤ W frames).
@@ -183,9 +181,7 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             opts: opts.clone(),
             live,
             schedule,
-            audio: Vec::new(),
-            origin: 0,
-            pushed: 0,
+            audio: Pushed::default(),
             emitted: 0,
             past: Array3::zeros((b, 0, dim)),
             past_start: 0,
@@ -223,7 +219,7 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
 
     /// 16 kHz samples pushed so far (silence included).
     pub fn pushed(&self) -> u64 {
-        self.pushed
+        self.audio.pushed
     }
 
     /// Append 16 kHz mono samples; every hop whose audio (and look-ahead) is complete is
@@ -237,12 +233,8 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
         sampler: &mut dyn Sampler,
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
-        if self.done {
-            return Err(Error::InvalidArgument("push after finish".into()));
-        }
-        self.audio.extend_from_slice(samples_16k);
-        self.pushed += samples_16k.len() as u64;
-        let available = self.frames_of(self.pushed);
+        self.audio.push(samples_16k, self.done)?;
+        let available = self.frames_of(self.audio.pushed);
         let (hop, l) = (self.live.hop, self.live.lookahead);
         while available >= self.emitted + hop + l {
             let waiting = available - l - self.emitted;
@@ -277,19 +269,13 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
         if self.done {
             return Ok(());
         }
-        let n = self.frames_of(self.pushed);
-        if n == 0 {
-            return Err(Error::AudioContent(format!(
-                "audio too short: {} samples at 16 kHz give 0 motion frames",
-                self.pushed
-            )));
-        }
+        let n = self.audio.frames_at_end(self.model.borrow())?;
         while self.emitted < n {
             let new = (n - self.emitted).min(self.live.window - 1);
             self.run_window(self.emitted + new, new, sampler, emit)?;
         }
         self.done = true;
-        self.audio = Vec::new();
+        self.audio = Pushed::default();
         Ok(())
     }
 
@@ -314,12 +300,14 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             .as_ref()
             .is_none_or(|(_, at)| end >= at + self.live.prosody_every);
         if stale && self.opts.prosody.is_none() {
-            let from = self.sample_index(end.saturating_sub(self.live.context));
-            let to = self.sample_index(end);
-            let ctx = &self.audio[from..to];
+            let from = self.sample_of(end.saturating_sub(self.live.context));
+            let to = self.sample_of(end);
+            let ctx = self.audio.slice(from, to);
             // Silence since the last vector (a stall) keeps the speaker's style: the vector of
             // silent audio is far from any speech the model trained on.
-            let recent = &self.audio[self.sample_index(end.saturating_sub(self.live.prosody_every))..to];
+            let recent = self
+                .audio
+                .slice(self.sample_of(end.saturating_sub(self.live.prosody_every)), to);
             let rms =
                 (recent.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / recent.len().max(1) as f64).sqrt();
             match self.prosody.take() {
@@ -328,8 +316,11 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             }
         }
         let override_e = self.opts.prosody.as_ref().or(self.prosody.as_ref().map(|(e, _)| e));
-        let (a, z) = (self.sample_index(start), self.sample_index(end));
-        let cond = model.condition(&self.audio[a..z], frames, override_e)?;
+        let cond = model.condition(
+            self.audio.slice(self.sample_of(start), self.sample_of(end)),
+            frames,
+            override_e,
+        )?;
         if let Some(sampled) = &mut self.sampled {
             sampled.push(SampledWindow {
                 start,
@@ -430,12 +421,7 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
             .past_start
             .min(end.saturating_sub(self.live.context))
             .min(self.emitted.saturating_sub(self.live.window));
-        let keep_from = self.sample_of(keep_frame);
-        if keep_from > self.origin {
-            let n = ((keep_from - self.origin) as usize).min(self.audio.len());
-            self.audio.drain(..n);
-            self.origin += n as u64;
-        }
+        self.audio.drop_before(self.sample_of(keep_frame));
         let data = denormalise(&out, &model.motion_mean, &model.motion_std);
         if data.iter().any(|v| !v.is_finite()) {
             return Err(Error::NonFinite(format!(
@@ -449,16 +435,12 @@ impl<M: Borrow<Model>> LiveStreamer<M> {
 
     /// Whether the half second of audio up to the end of frame `f` is silence (a stall).
     fn silent_at(&self, f: usize) -> bool {
-        let (a, z) = (self.sample_index(f.saturating_sub(14)), self.sample_index(f + 1));
-        let x = &self.audio[a..z];
+        let x = self
+            .audio
+            .slice(self.sample_of(f.saturating_sub(14)), self.sample_of(f + 1));
         !x.is_empty()
             && x.iter().map(|&v| f64::from(v) * f64::from(v)).sum::<f64>() / (x.len() as f64)
                 < SILENCE_RMS * SILENCE_RMS
-    }
-
-    /// Index into `audio` of motion frame `f`'s first sample (clamped to what is held).
-    fn sample_index(&self, f: usize) -> usize {
-        (self.sample_of(f).saturating_sub(self.origin) as usize).min(self.audio.len())
     }
 
     fn frames_of(&self, n16: u64) -> usize {

@@ -136,11 +136,8 @@ pub struct Streamer<M: Borrow<Model>> {
     w: usize,
     o: usize,
     c: usize,
-    /// 16 kHz samples from sample `origin` on.
-    audio: Vec<f32>,
-    origin: u64,
-    /// Samples pushed so far.
-    pushed: u64,
+    /// The 16 kHz audio pushed so far (what is still needed of it).
+    audio: Pushed,
     /// Total samples, when the caller knows them (progress only).
     total_hint: Option<u64>,
     prev: Option<Prev>,
@@ -175,9 +172,7 @@ impl<M: Borrow<Model>> Streamer<M> {
             w,
             o,
             c,
-            audio: Vec::new(),
-            origin: 0,
-            pushed: 0,
+            audio: Pushed::default(),
             total_hint: None,
             prev: None,
             emitted: 0,
@@ -219,12 +214,8 @@ impl<M: Borrow<Model>> Streamer<M> {
         sampler: &mut dyn Sampler,
         emit: &mut dyn FnMut(MotionChunk) -> Result<()>,
     ) -> Result<()> {
-        if self.done {
-            return Err(Error::InvalidArgument("push after finish".into()));
-        }
-        self.audio.extend_from_slice(samples_16k);
-        self.pushed += samples_16k.len() as u64;
-        let available = frames_of(self.pushed, self.model());
+        self.audio.push(samples_16k, self.done)?;
+        let available = frames_of(self.audio.pushed, self.model());
         loop {
             let start = self.prev.as_ref().map_or(0, |p| p.start + self.w - self.o);
             // Strictly more audio than this window: it is not the last one.
@@ -241,14 +232,7 @@ impl<M: Borrow<Model>> Streamer<M> {
         if self.done {
             return Ok(());
         }
-        let n = frames_of(self.pushed, self.model());
-        if n == 0 {
-            return Err(Error::AudioContent(format!(
-                "audio too short: {} samples at 16 kHz give 0 motion frames at {} fps",
-                self.pushed,
-                self.model().config.motion.fps
-            )));
-        }
+        let n = self.audio.frames_at_end(self.model())?;
         // `push` samples a window only when strictly more audio follows it, so the last window
         // always remains: all of the audio when none was sampled, else the frames after the
         // previous window's end (n > p.start + W: the subtraction cannot underflow).
@@ -258,7 +242,7 @@ impl<M: Borrow<Model>> Streamer<M> {
         };
         self.run_window(start, n, true, sampler, emit)?;
         self.done = true;
-        self.audio = Vec::new();
+        self.audio = Pushed::default();
         Ok(())
     }
 
@@ -278,15 +262,16 @@ impl<M: Borrow<Model>> Streamer<M> {
         // The window's own audio: its frames' samples [sample_of(start), sample_of(end)); for a
         // model without frame features the last window reads to the end of the stream (its
         // prosody vector only, as it always has).
-        let a = sample_of(start, self.model()).saturating_sub(self.origin) as usize;
-        let z = if last && !self.exact_spans {
-            self.audio.len()
+        let to = if last && !self.exact_spans {
+            u64::MAX
         } else {
-            (sample_of(end, self.model()).saturating_sub(self.origin) as usize).min(self.audio.len())
+            sample_of(end, self.model())
         };
-        let cond = self
-            .model()
-            .condition(&self.audio[a.min(z)..z], frames, self.opts.prosody.as_ref())?;
+        let cond = self.model().condition(
+            self.audio.slice(sample_of(start, self.model()), to),
+            frames,
+            self.opts.prosody.as_ref(),
+        )?;
         let frame_batch = cond.frame_batch(b)?;
         let prosody = cond.prosody;
         if let Some(sampled) = &mut self.sampled {
@@ -366,11 +351,7 @@ impl<M: Borrow<Model>> Streamer<M> {
         // Audio before the earliest frame a later window can start at is no longer needed.
         if !last {
             let keep_from = sample_of(end.saturating_sub(self.w), self.model());
-            if keep_from > self.origin {
-                let drop = ((keep_from - self.origin) as usize).min(self.audio.len());
-                self.audio.drain(..drop);
-                self.origin += drop as u64;
-            }
+            self.audio.drop_before(keep_from);
         }
         Ok(())
     }
@@ -470,6 +451,55 @@ pub(crate) fn check_sampled(x0: &Array3<f32>, shape: (usize, usize, usize), what
         )));
     }
     Ok(())
+}
+
+/// The 16 kHz audio a streamer has been pushed: the samples from `origin` on (the earlier ones
+/// are no longer needed), and how many came in all. Shared by `windowed` and `live`.
+#[derive(Debug, Default)]
+pub(crate) struct Pushed {
+    samples: Vec<f32>,
+    origin: u64,
+    /// Samples pushed so far.
+    pub(crate) pushed: u64,
+}
+
+impl Pushed {
+    /// Append samples; after the stream's `finish` (`done`) that is an error.
+    pub(crate) fn push(&mut self, samples_16k: &[f32], done: bool) -> Result<()> {
+        if done {
+            return Err(Error::InvalidArgument("push after finish".into()));
+        }
+        self.samples.extend_from_slice(samples_16k);
+        self.pushed += samples_16k.len() as u64;
+        Ok(())
+    }
+
+    /// The motion frames of all the audio, at its end; none is [`Error::AudioContent`].
+    pub(crate) fn frames_at_end(&self, model: &Model) -> Result<usize> {
+        match frames_of(self.pushed, model) {
+            0 => Err(Error::AudioContent(format!(
+                "audio too short: {} samples at 16 kHz give 0 motion frames at {} fps",
+                self.pushed, model.config.motion.fps
+            ))),
+            n => Ok(n),
+        }
+    }
+
+    /// Samples `[from, to)` (stream positions), clamped to what is held.
+    pub(crate) fn slice(&self, from: u64, to: u64) -> &[f32] {
+        let at = |s: u64| (s.saturating_sub(self.origin) as usize).min(self.samples.len());
+        let z = at(to);
+        &self.samples[at(from).min(z)..z]
+    }
+
+    /// Forget the samples before stream position `sample`.
+    pub(crate) fn drop_before(&mut self, sample: u64) {
+        if sample > self.origin {
+            let n = ((sample - self.origin) as usize).min(self.samples.len());
+            self.samples.drain(..n);
+            self.origin += n as u64;
+        }
+    }
 }
 
 /// Motion frames of `n16` samples at 16 kHz.
